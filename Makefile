@@ -1,0 +1,43 @@
+# Two-command quickstart: `make demo` and `make test`. Both create or update .venv when needed.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# The default pins torch's CPU build. GPU users: `make CONSTRAINTS= demo` after installing a CUDA torch in .venv.
+CONSTRAINTS ?= -c constraints-cpu.txt
+DEMO_OUT ?= runs/demo
+
+.PHONY: install demo test test-slow lint format benchmarks clean
+
+$(STAMP): pyproject.toml constraints-cpu.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet $(CONSTRAINTS) -e ".[all]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) examples/train_cdc.py --scenario formation --n-agents 4 --preset demo --out $(DEMO_OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -m slow
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+benchmarks: $(STAMP)
+	$(PY) benchmarks/heat_kernel.py
+	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/train_throughput.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache
