@@ -1,0 +1,29 @@
+"""Algorithm recipes (layer 2): each builds policy, loss, exploration and schedule for an env."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule, Recipe
+from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    config_cls: type
+    recipe_cls: type
+
+
+ALGORITHMS: dict[str, AlgorithmSpec] = {
+    "cdc": AlgorithmSpec(CDCConfig, CDCRecipe),
+}
+
+__all__ = [
+    "ALGORITHMS",
+    "AlgorithmSpec",
+    "CDCConfig",
+    "CDCRecipe",
+    "OffPolicyRecipe",
+    "OffPolicySchedule",
+    "Recipe",
+]

@@ -1,0 +1,168 @@
+"""CDC agent modules: GraphBuilder, PolicyHead, CDCActor and the centralised critics."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, OneHot
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_cdc.modules import (
+    CDCActor,
+    GraphBuilder,
+    MLPCentralCritic,
+    PolicyHead,
+    RecurrentCentralCritic,
+)
+
+OBS_DIM = 6
+
+
+def continuous_spec(n_agents: int) -> Bounded:
+    return Bounded(low=-1.0, high=1.0, shape=(n_agents, 2))
+
+
+def discrete_spec(n_agents: int) -> OneHot:
+    return OneHot(n=5, shape=(n_agents, 5))
+
+
+def observations(batch: tuple[int, ...], n_agents: int, seed: int = 0) -> TensorDict:
+    generator = torch.Generator().manual_seed(seed)
+    obs = torch.randn(*batch, n_agents, OBS_DIM, generator=generator)
+    return TensorDict({("agents", "observation"): obs}, batch_size=batch)
+
+
+@pytest.mark.parametrize("n_agents", [1, 3, 4, 10])
+def test_graph_builder_shapes_symmetry_and_range(n_agents):
+    builder = GraphBuilder(OBS_DIM, message_dim=16)
+    td = builder(observations((5, 2), n_agents))
+    messages = td["agents", "pairwise_message"]
+    strength = td["agents", "connectivity"]
+    assert messages.shape == (5, 2, n_agents, n_agents, 16)
+    assert strength.shape == (5, 2, n_agents, n_agents)
+    torch.testing.assert_close(messages, messages.transpose(-2, -3))
+    torch.testing.assert_close(strength, strength.transpose(-1, -2))
+    assert (strength >= 0).all() and (strength <= 1).all()
+    assert torch.diagonal(strength, dim1=-2, dim2=-1).abs().max() == 0
+
+
+def test_graph_builder_rejects_wrong_observation_size():
+    builder = GraphBuilder(OBS_DIM)
+    with pytest.raises(ValueError, match="last dimension"):
+        builder(TensorDict({("agents", "observation"): torch.zeros(2, 3, OBS_DIM + 1)}, [2]))
+
+
+@pytest.mark.parametrize("spec_fn", [continuous_spec, discrete_spec])
+@pytest.mark.parametrize("n_agents", [1, 3, 4, 10])
+def test_actor_shapes_for_any_team_size(spec_fn, n_agents):
+    torch.manual_seed(0)
+    actor = CDCActor(OBS_DIM, spec_fn(4), message_dim=16)
+    td = actor(observations((7,), n_agents))
+    action = td["agents", "action"]
+    assert action.shape == (7, n_agents, spec_fn(4).shape[-1])
+    assert td["agents", "message"].shape == (7, n_agents, 16)
+    assert torch.isfinite(action).all()
+    if spec_fn is continuous_spec:
+        assert (action.abs() <= 1.0).all()
+    else:
+        assert torch.equal(action.sum(-1), torch.ones(7, n_agents))
+
+
+@pytest.mark.parametrize("spec_fn", [continuous_spec, discrete_spec])
+def test_actor_is_permutation_equivariant(spec_fn):
+    torch.manual_seed(0)
+    actor = CDCActor(OBS_DIM, spec_fn(5), message_dim=16)
+    td = observations((3,), 5, seed=1)
+    permutation = torch.tensor([3, 0, 4, 1, 2])
+    permuted = td.clone()
+    permuted["agents", "observation"] = td["agents", "observation"][:, permutation]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        actions = actor(td)["agents", "action"]
+        permuted_actions = actor(permuted)["agents", "action"]
+    torch.testing.assert_close(permuted_actions, actions[:, permutation], atol=1e-5, rtol=1e-4)
+
+
+def test_discrete_head_is_greedy_when_deterministic_and_samples_otherwise():
+    torch.manual_seed(0)
+    head = PolicyHead(8, discrete_spec(3))
+    td = TensorDict({("agents", "message"): torch.randn(256, 3, 8)}, [256])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        greedy = head(td.clone())
+    logits = greedy["agents", "logits"]
+    assert torch.equal(greedy["agents", "action"].argmax(-1), logits.argmax(-1))
+    with set_exploration_type(ExplorationType.RANDOM):
+        sampled = head(td.clone())["agents", "action"]
+    assert not torch.equal(sampled, greedy["agents", "action"])
+
+
+def test_gumbel_action_passes_gradient_to_logits():
+    head = PolicyHead(8, discrete_spec(2))
+    td = TensorDict({("agents", "message"): torch.randn(4, 2, 8)}, [4])
+    with set_exploration_type(ExplorationType.RANDOM):
+        action = head(td)["agents", "action"]
+    (action * torch.arange(5.0)).sum().backward()
+    grads = [p.grad for p in head.parameters()]
+    assert all(g is not None for g in grads) and any(g.abs().sum() > 0 for g in grads)
+
+
+def test_policy_head_rejects_categorical_spec():
+    from torchrl.data import Categorical
+
+    with pytest.raises(ValueError, match="categorical_actions=False"):
+        PolicyHead(8, Categorical(5, shape=(3,)))
+
+
+def test_same_seed_same_outputs():
+    outputs = []
+    for _ in range(2):
+        torch.manual_seed(123)
+        actor = CDCActor(OBS_DIM, continuous_spec(4), message_dim=16)
+        outputs.append(actor(observations((4,), 4))["agents", "action"])
+    torch.testing.assert_close(outputs[0], outputs[1], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("n_agents", [1, 3, 4, 10])
+def test_recurrent_critic_shapes_and_shared_parameters(n_agents):
+    critic = RecurrentCentralCritic(OBS_DIM, 2)
+    td = observations((6,), n_agents)
+    td["agents", "action"] = torch.rand(6, n_agents, 2)
+    value = critic(td)["agents", "state_action_value"]
+    assert value.shape == (6, n_agents, 1)
+    torch.testing.assert_close(value, value[:, :1].expand_as(value))
+
+
+def test_recurrent_critic_depends_on_every_agent_and_its_order():
+    torch.manual_seed(0)
+    critic = RecurrentCentralCritic(OBS_DIM, 2)
+    td = observations((2,), 4)
+    td["agents", "action"] = torch.rand(2, 4, 2)
+    base = critic(td.clone())["agents", "state_action_value"]
+    changed = td.clone()
+    changed["agents", "action"][:, 0] += 1.0
+    assert not torch.allclose(critic(changed)["agents", "state_action_value"], base)
+
+
+def test_recurrent_critic_shuffles_only_in_training():
+    torch.manual_seed(0)
+    critic = RecurrentCentralCritic(OBS_DIM, 2, shuffle_agents=True)
+    td = observations((64,), 4)
+    td["agents", "action"] = torch.rand(64, 4, 2)
+    critic.eval()
+    first = critic(td.clone())["agents", "state_action_value"]
+    second = critic(td.clone())["agents", "state_action_value"]
+    torch.testing.assert_close(first, second)
+    critic.train()
+    shuffled = [critic(td.clone())["agents", "state_action_value"] for _ in range(5)]
+    assert any(not torch.allclose(s, first) for s in shuffled)
+
+
+def test_mlp_critic_fixed_team_size():
+    critic = MLPCentralCritic(OBS_DIM, 2, n_agents=4)
+    td = observations((3,), 4)
+    td["agents", "action"] = torch.rand(3, 4, 2)
+    assert critic(td)["agents", "state_action_value"].shape == (3, 4, 1)
+    bad = observations((3,), 5)
+    bad["agents", "action"] = torch.rand(3, 5, 2)
+    with pytest.raises(ValueError, match="built for 4 agents"):
+        critic(bad)

@@ -1,0 +1,132 @@
+"""CDCLoss: DDPG-style objective with target networks, TorchRL conventions."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, OneHot
+from torchrl.objectives import SoftUpdate, ValueEstimators
+
+from torchrl_cdc.modules import CDCActor, RecurrentCentralCritic
+from torchrl_cdc.objectives import CDCLoss
+
+OBS_DIM, N_AGENTS, BATCH = 6, 4, 32
+
+
+def make_loss(discrete: bool = False) -> CDCLoss:
+    spec = OneHot(n=5, shape=(N_AGENTS, 5)) if discrete else Bounded(-1.0, 1.0, shape=(N_AGENTS, 2))
+    actor = CDCActor(OBS_DIM, spec, message_dim=16)
+    critic = RecurrentCentralCritic(OBS_DIM, spec.shape[-1])
+    loss = CDCLoss(actor, critic)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.95)
+    return loss
+
+
+def make_batch(discrete: bool = False, seed: int = 0) -> TensorDict:
+    generator = torch.Generator().manual_seed(seed)
+    if discrete:
+        action = torch.nn.functional.one_hot(
+            torch.randint(0, 5, (BATCH, N_AGENTS), generator=generator), 5
+        ).float()
+    else:
+        action = torch.rand(BATCH, N_AGENTS, 2, generator=generator) * 2 - 1
+    reward = torch.randn(BATCH, 1, 1, generator=generator).expand(BATCH, N_AGENTS, 1)
+    return TensorDict(
+        {
+            ("agents", "observation"): torch.randn(BATCH, N_AGENTS, OBS_DIM, generator=generator),
+            ("agents", "action"): action,
+            ("next", "agents", "observation"): torch.randn(
+                BATCH, N_AGENTS, OBS_DIM, generator=generator
+            ),
+            ("next", "agents", "reward"): reward.clone(),
+            ("next", "done"): torch.zeros(BATCH, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(BATCH, 1, dtype=torch.bool),
+        },
+        batch_size=[BATCH],
+    )
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_loss_outputs_and_actor_gradient_reaches_graph_builder(discrete):
+    torch.manual_seed(0)
+    loss = make_loss(discrete)
+    out = loss(make_batch(discrete))
+    for key in ("loss_actor", "loss_value", "q_mean", "target_value_mean", "td_error"):
+        assert out[key].shape == () and torch.isfinite(out[key])
+    out["loss_actor"].backward()
+    graph_grads = [
+        value.grad
+        for key, value in loss.actor_network_params.flatten_keys().items()
+        if key.startswith("module.0.")
+    ]
+    assert graph_grads, "the GraphBuilder is the first module of the actor"
+    assert all(g is not None for g in graph_grads)
+    assert sum(g.abs().sum() for g in graph_grads) > 0
+    critic_grads = [p.grad for p in loss.value_network_params.flatten_keys().values()]
+    assert all(g is None or g.abs().sum() == 0 for g in critic_grads)
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_value_loss_decreases_on_fixed_batch(discrete):
+    torch.manual_seed(0)
+    loss = make_loss(discrete)
+    batch = make_batch(discrete)
+    optimizer = torch.optim.Adam(loss.value_network_params.flatten_keys().values(), lr=1e-3)
+    first = None
+    for _ in range(150):
+        value_loss = loss(batch.clone())["loss_value"]
+        first = value_loss.item() if first is None else first
+        optimizer.zero_grad()
+        value_loss.backward()
+        optimizer.step()
+    assert value_loss.item() < 0.5 * first
+
+
+def test_target_parameters_are_separate_and_move_only_with_soft_update():
+    torch.manual_seed(0)
+    loss = make_loss()
+    updater = SoftUpdate(loss, tau=0.1)
+    targets_before = loss.target_actor_network_params.clone()
+    critic_targets_before = loss.target_value_network_params.clone()
+    optimizer = torch.optim.Adam(
+        list(loss.actor_network_params.flatten_keys().values())
+        + list(loss.value_network_params.flatten_keys().values()),
+        lr=1e-2,
+    )
+    out = loss(make_batch())
+    optimizer.zero_grad()
+    (out["loss_actor"] + out["loss_value"]).backward()
+    optimizer.step()
+    assert (loss.target_actor_network_params == targets_before).all()
+    assert (loss.target_value_network_params == critic_targets_before).all()
+    assert not (loss.actor_network_params == targets_before).all()
+    updater.step()
+    expected = targets_before.apply(
+        lambda t, p: 0.9 * t + 0.1 * p, loss.actor_network_params.detach()
+    )
+    torch.testing.assert_close(
+        loss.target_actor_network_params.flatten_keys().to_dict(),
+        expected.flatten_keys().to_dict(),
+    )
+
+
+def test_target_uses_terminated_and_broadcasts_root_flags():
+    torch.manual_seed(0)
+    loss = make_loss()
+    batch = make_batch()
+    batch["next", "terminated"][:] = True
+    batch["next", "done"][:] = True
+    out = loss(batch)
+    torch.testing.assert_close(out["target_value_mean"], batch["next", "agents", "reward"].mean())
+    assert batch["next", "agents", "terminated"].shape == (BATCH, N_AGENTS, 1)
+
+
+def test_set_keys_renames_inputs():
+    torch.manual_seed(0)
+    loss = make_loss()
+    loss.set_keys(reward=("agents", "team_reward"))
+    batch = make_batch()
+    batch["next", "agents", "team_reward"] = batch["next", "agents"].pop("reward")
+    assert torch.isfinite(loss(batch)["loss_value"])
+    assert ("next", "agents", "team_reward") in loss.in_keys

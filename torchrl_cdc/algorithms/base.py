@@ -1,0 +1,117 @@
+"""The recipe interface: what the trainer needs from an algorithm.
+
+A recipe builds, for one environment, the greedy policy used at evaluation, the exploratory
+policy the collector runs, the loss and its optimisers, and the update schedule. The trainer
+(``torchrl_cdc.training``) drives any recipe the same way: ``learn(batch)`` after every
+collected batch, ``state_dict()``/``load_state_dict()`` for checkpoints.
+
+``OffPolicyRecipe`` holds the replay buffer and the paper's schedule: one gradient update with a
+batch of ``batch_size`` for every ``frames_per_update`` new transitions.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import RandomSampler
+
+# What an off-policy update reads; the actor's intermediate outputs (pairwise messages are
+# N x N x F per step) would dominate the buffer's memory.
+TRANSITION_KEYS = (
+    ("agents", "observation"),
+    ("agents", "action"),
+    ("next", "agents", "observation"),
+    ("next", "agents", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+)
+
+
+class Recipe(abc.ABC):
+    """An algorithm bound to an environment's specs."""
+
+    name: str = "recipe"
+
+    policy: TensorDictModuleBase
+    """Greedy policy for evaluation (run it under ``ExplorationType.DETERMINISTIC``)."""
+
+    collector_policy: TensorDictModuleBase
+    """Exploratory policy for data collection."""
+
+    @abc.abstractmethod
+    def learn(self, batch: TensorDictBase) -> dict[str, float]:
+        """Consume a freshly collected batch; return scalar training diagnostics."""
+
+    def after_collection(self, frames: int) -> None:  # noqa: B027 (optional hook)
+        """Hook called once per collected batch with the number of new frames."""
+
+    @abc.abstractmethod
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: networks, targets, optimisers, exploration, counters."""
+
+    @abc.abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+    def to(self, device: torch.device | str) -> Recipe:
+        return self
+
+
+@dataclass
+class OffPolicySchedule:
+    """The paper's schedule (Section 4.2): one update of ``batch_size`` per ``frames_per_update``."""
+
+    batch_size: int = 1024
+    frames_per_update: int = 100
+    buffer_size: int = 1_000_000
+    warmup_frames: int = 10_000
+
+
+class OffPolicyRecipe(Recipe):
+    """A recipe with a replay buffer and a frames-per-update schedule."""
+
+    def __init__(self, schedule: OffPolicySchedule, device: torch.device | str = "cpu") -> None:
+        if schedule.frames_per_update <= 0 or schedule.batch_size <= 0:
+            raise ValueError("frames_per_update and batch_size must be positive")
+        self.schedule = schedule
+        self.device = torch.device(device)
+        self.replay_buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(schedule.buffer_size, device=self.device),
+            sampler=RandomSampler(),
+            batch_size=schedule.batch_size,
+        )
+        self.frames_seen = 0
+        self.updates_done = 0
+
+    @abc.abstractmethod
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """One gradient step (and target update) on a sampled batch."""
+
+    def learn(self, batch: TensorDictBase) -> dict[str, float]:
+        transitions = batch.select(*TRANSITION_KEYS).reshape(-1)
+        self.replay_buffer.extend(transitions)
+        self.frames_seen += transitions.numel()
+        if self.frames_seen < self.schedule.warmup_frames:
+            return {}
+        due = self.frames_seen // self.schedule.frames_per_update - self.updates_done
+        # The first update after warm-up would otherwise replay the whole warm-up backlog.
+        if self.updates_done == 0:
+            self.updates_done = self.frames_seen // self.schedule.frames_per_update - 1
+            due = 1
+        info: dict[str, float] = {}
+        for _ in range(max(due, 0)):
+            info = self.update(self.replay_buffer.sample().to(self.device))
+            self.updates_done += 1
+        return info
+
+    def counters(self) -> dict[str, int]:
+        return {"frames_seen": self.frames_seen, "updates_done": self.updates_done}
+
+    def load_counters(self, state: dict[str, int]) -> None:
+        self.frames_seen = int(state["frames_seen"])
+        self.updates_done = int(state["updates_done"])

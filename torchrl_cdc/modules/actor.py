@@ -1,0 +1,93 @@
+"""The CDC actor: graph builder, heat-kernel attention and policy head (paper Eqs. 1-8).
+
+``CDCActor`` is a ``TensorDictSequential`` of
+
+1. :class:`~torchrl_cdc.modules.GraphBuilder` (Eqs. 1-2): ``o -> c, s``;
+2. :class:`~torchrl_cdc.modules.HeatKernelAttention` (Eqs. 3-7): ``c, s -> m``;
+3. :class:`~torchrl_cdc.modules.PolicyHead` (Eq. 8): ``m -> a``.
+
+All parameters are shared by the agents and every operation is applied per pair or per agent,
+so the actor runs with any number of agents and is permutation-equivariant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from tensordict.nn import TensorDictSequential
+from tensordict.utils import NestedKey
+
+from torchrl_cdc.modules.attention import HeatKernelAttention
+from torchrl_cdc.modules.graph_builder import GraphBuilder
+from torchrl_cdc.modules.policy_head import PolicyHead
+
+
+class CDCActor(TensorDictSequential):
+    """Builds the three CDC stages for one agent group.
+
+    Args:
+        observation_dim: per-agent observation size.
+        action_spec: per-agent action spec (``Bounded`` or ``OneHot``).
+        message_dim: size of the pairwise messages ``c_uv``.
+        hidden_sizes: hidden layers of ``phi_c``, ``phi_s`` and ``phi_p`` (paper: two of 64).
+        weighting: ``"heat"`` (the paper), ``"heat_fixed"``, or the ablations ``"softmax"``,
+            ``"mean"``, ``"knn"``.
+        delta: the stable-time threshold of the heat kernel (paper: 0.05).
+        group: the agent group whose keys are read and written.
+        write_weights: also write the message weights ``H`` to ``(group, "heat_kernel")``.
+        attention_kwargs: extra arguments of :class:`HeatKernelAttention` (``times``, ``p``, ``k``).
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_spec,
+        *,
+        message_dim: int = 64,
+        hidden_sizes: Sequence[int] = (64, 64),
+        weighting: str = "heat",
+        delta: float = 0.05,
+        group: str = "agents",
+        write_weights: bool = False,
+        self_loops: bool = False,
+        **attention_kwargs,
+    ) -> None:
+        keys = _GroupKeys(group)
+        graph = GraphBuilder(
+            observation_dim,
+            message_dim,
+            hidden_sizes,
+            self_loops=self_loops,
+            in_key=keys.observation,
+            out_keys=(keys.pairwise_message, keys.connectivity),
+        )
+        attention = HeatKernelAttention(
+            weighting,
+            in_keys=(keys.pairwise_message, keys.connectivity),
+            out_keys=(keys.message,),
+            weights_key=keys.heat_kernel if write_weights else None,
+            delta=delta,
+            **attention_kwargs,
+        )
+        head = PolicyHead(
+            message_dim,
+            action_spec,
+            hidden_sizes,
+            in_key=keys.message,
+            action_key=keys.action,
+            logits_key=keys.logits,
+        )
+        super().__init__(graph, attention, head)
+        self.is_discrete = head.is_discrete
+        self.weighting = weighting
+
+
+class _GroupKeys:
+    def __init__(self, group: str) -> None:
+        self.observation: NestedKey = (group, "observation")
+        self.pairwise_message: NestedKey = (group, "pairwise_message")
+        self.connectivity: NestedKey = (group, "connectivity")
+        self.message: NestedKey = (group, "message")
+        self.heat_kernel: NestedKey = (group, "heat_kernel")
+        self.action: NestedKey = (group, "action")
+        self.logits: NestedKey = (group, "logits")

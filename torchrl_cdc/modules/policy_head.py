@@ -1,0 +1,124 @@
+"""Action selector ``a_u = phi_p(m_u)`` (paper Eq. 8), shared by all agents.
+
+Continuous actions are deterministic and bounded to the action spec (a scaled ``tanh``); the
+collector adds exploration noise with TorchRL's ``AdditiveGaussianModule`` or
+``OrnsteinUhlenbeckProcessModule``. Discrete actions are one-hot: under exploration (and in the
+loss, as in the paper) they are straight-through Gumbel-softmax samples, so gradients reach the
+logits; under ``ExplorationType.DETERMINISTIC``/``MODE`` they are the greedy one-hot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torch.nn import functional as F
+from torchrl.envs.utils import ExplorationType, exploration_type
+from torchrl.modules import MLP
+
+
+class ContinuousHead(nn.Module):
+    """Deterministic bounded action: ``low + (tanh(x) + 1) / 2 * (high - low)``."""
+
+    def __init__(
+        self,
+        message_dim: int,
+        action_dim: int,
+        low: torch.Tensor | float,
+        high: torch.Tensor | float,
+        hidden_sizes: Sequence[int] = (64, 64),
+        activation: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        super().__init__()
+        self.net = MLP(
+            in_features=message_dim,
+            out_features=action_dim,
+            num_cells=list(hidden_sizes),
+            activation_class=activation,
+        )
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32).reshape(-1))
+        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32).reshape(-1))
+
+    def forward(self, message: torch.Tensor) -> torch.Tensor:
+        unit = 0.5 * (torch.tanh(self.net(message)) + 1.0)
+        return self.low + unit * (self.high - self.low)
+
+
+class DiscreteHead(nn.Module):
+    """One-hot actions from logits; Gumbel-softmax (straight-through) when exploring."""
+
+    def __init__(
+        self,
+        message_dim: int,
+        n_actions: int,
+        hidden_sizes: Sequence[int] = (64, 64),
+        activation: type[nn.Module] = nn.ReLU,
+        temperature: float = 1.0,
+    ) -> None:
+        super().__init__()
+        self.net = MLP(
+            in_features=message_dim,
+            out_features=n_actions,
+            num_cells=list(hidden_sizes),
+            activation_class=activation,
+        )
+        self.temperature = temperature
+
+    def forward(self, message: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.net(message)
+        if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
+            action = F.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
+        else:
+            action = F.gumbel_softmax(logits, tau=self.temperature, hard=True)
+        return action, logits
+
+
+class PolicyHead(TensorDictModule):
+    """``a_u = phi_p(m_u)`` as a TensorDictModule; the action type follows the env's action spec.
+
+    Args:
+        message_dim: size of ``m_u``.
+        action_spec: the per-agent action spec (``env.full_action_spec["agents", "action"]``); a
+            ``Bounded`` spec gives continuous actions, a ``OneHot`` (or ``Categorical``) spec
+            gives discrete ones. ``Categorical`` specs are not supported: build the env with
+            one-hot actions (``categorical_actions=False`` in VMAS) so the critic sees vectors.
+    """
+
+    def __init__(
+        self,
+        message_dim: int,
+        action_spec,
+        hidden_sizes: Sequence[int] = (64, 64),
+        *,
+        activation: type[nn.Module] = nn.ReLU,
+        in_key: NestedKey = ("agents", "message"),
+        action_key: NestedKey = ("agents", "action"),
+        logits_key: NestedKey = ("agents", "logits"),
+    ) -> None:
+        spec_name = type(action_spec).__name__
+        if spec_name in ("OneHot", "OneHotDiscreteTensorSpec"):
+            module: nn.Module = DiscreteHead(
+                message_dim, action_spec.shape[-1], hidden_sizes, activation
+            )
+            out_keys = [action_key, logits_key]
+            is_discrete = True
+        elif spec_name in ("Bounded", "BoundedContinuous", "BoundedTensorSpec"):
+            low = action_spec.space.low
+            high = action_spec.space.high
+            while low.ndim > 1:
+                low, high = low[0], high[0]
+            module = ContinuousHead(
+                message_dim, action_spec.shape[-1], low, high, hidden_sizes, activation
+            )
+            out_keys = [action_key]
+            is_discrete = False
+        else:
+            raise ValueError(
+                f"PolicyHead supports Bounded (continuous) and OneHot (discrete) action specs, got "
+                f"{spec_name}. For VMAS discrete actions pass categorical_actions=False."
+            )
+        super().__init__(module, in_keys=[in_key], out_keys=out_keys)
+        self.is_discrete = is_discrete

@@ -1,0 +1,127 @@
+"""``CDCLoss``: the DDPG-style objective of CDC (paper Section 3.4).
+
+* value loss ``(Q(o, a) - y)^2`` with ``y = r + gamma (1 - terminated) Q'(o', mu'(o'))``: the target
+  actor recomputes the whole communication graph on ``o'`` and the target critic scores it;
+* actor loss ``-Q(o, mu(o))``: all agents' actions come from one joint forward of the actor, so
+  the gradient reaches the graph builder (Eqs. 1-2) through the heat kernel (Eqs. 3-7).
+
+It is TorchRL's :class:`~torchrl.objectives.DDPGLoss` with CDC's defaults: target networks for
+both the actor and the critic, multi-agent keys under the ``"agents"`` group, group-level
+``done``/``terminated`` broadcast from the root when the env (VMAS) only writes them there, and
+scalar diagnostics. For discrete actions the actor's straight-through Gumbel-softmax sample is
+what the critic differentiates, as in the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import DDPGLoss
+
+
+class CDCLoss(DDPGLoss):
+    """DDPG loss for a CDC actor and a centralised critic.
+
+    Args:
+        actor_network: a :class:`~torchrl_cdc.modules.CDCActor` (or any actor writing the action).
+        value_network: a critic writing ``state_action_value`` (e.g.
+            :class:`~torchrl_cdc.modules.RecurrentCentralCritic`).
+        delay_actor, delay_value: keep target copies (both ``True``, as in DDPG and the paper).
+        loss_function: ``"l2"`` (paper), ``"smooth_l1"`` or ``"l1"``.
+
+    Use ``loss.make_value_estimator(ValueEstimators.TD0, gamma=0.95)`` (the default estimator is
+    TD(0)) and ``SoftUpdate(loss, tau=0.01)`` for the target networks.
+    """
+
+    @dataclass
+    class _AcceptedKeys(DDPGLoss._AcceptedKeys):
+        """Keys of the loss; defaults follow the ``"agents"`` group of VMAS and PettingZoo.
+
+        Attributes:
+            state_action_value: the critic's output. Defaults to ``("agents", "state_action_value")``.
+            reward: per-agent reward. Defaults to ``("agents", "reward")``.
+            done, terminated: per-agent flags; when absent they are broadcast from ``"done"`` and
+                ``"terminated"`` at the root. Default to ``("agents", "done")`` and
+                ``("agents", "terminated")``.
+            priority: where the TD error is written for prioritised replay. Defaults to ``"td_error"``.
+        """
+
+        state_action_value: NestedKey = ("agents", "state_action_value")
+        reward: NestedKey = ("agents", "reward")
+        done: NestedKey = ("agents", "done")
+        terminated: NestedKey = ("agents", "terminated")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    out_keys = [
+        "loss_actor",
+        "loss_value",
+        "q_mean",
+        "target_value_mean",
+        "td_error",
+    ]
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        value_network: TensorDictModule,
+        *,
+        delay_actor: bool = True,
+        delay_value: bool = True,
+        loss_function: str = "l2",
+        reduction: str | None = None,
+    ) -> None:
+        super().__init__(
+            actor_network,
+            value_network,
+            delay_actor=delay_actor,
+            delay_value=delay_value,
+            loss_function=loss_function,
+            reduction=reduction,
+            use_prioritized_weights=False,
+        )
+
+    def _broadcast_flags(self, tensordict: TensorDictBase) -> TensorDictBase:
+        reward_shape = tensordict.get(("next", *_as_tuple(self.tensor_keys.reward))).shape
+        for group_key, root_key in (
+            (self.tensor_keys.done, "done"),
+            (self.tensor_keys.terminated, "terminated"),
+        ):
+            next_key = ("next", *_as_tuple(group_key))
+            if next_key in tensordict.keys(include_nested=True):
+                continue
+            root_flag = tensordict.get(("next", root_key))
+            while root_flag.ndim < len(reward_shape):
+                root_flag = root_flag.unsqueeze(-2)
+            tensordict.set(next_key, root_flag.expand(reward_shape))
+        return tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        tensordict = self._broadcast_flags(tensordict)
+        # The actor is differentiated through its exploratory form (Gumbel-softmax for discrete
+        # actions); continuous heads are deterministic either way.
+        with set_exploration_type(ExplorationType.RANDOM):
+            loss_value, value_info = self.loss_value(tensordict)
+            loss_actor, _ = self.loss_actor(tensordict)
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_value": loss_value,
+                "q_mean": value_info["pred_value"].mean(),
+                "target_value_mean": value_info["target_value"].mean(),
+                "td_error": value_info["td_error"].mean(),
+            },
+            batch_size=[],
+        )
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
+__all__ = ["CDCLoss"]

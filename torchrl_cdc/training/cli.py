@@ -1,0 +1,224 @@
+"""Command-line front end shared by ``examples/train_cdc.py`` and the baselines.
+
+Every field of :class:`TrainConfig` and of the algorithm's config dataclass (including its
+nested ``schedule``) becomes a ``--flag`` whose default is the paper's value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import sys
+import typing
+from pathlib import Path
+from typing import Any
+
+from torchrl_cdc.algorithms import ALGORITHMS
+from torchrl_cdc.training.config import TrainConfig
+from torchrl_cdc.training.trainer import Trainer
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # A few minutes on a 2-core CPU, enough to see CDC learn Formation.
+    "demo": {
+        "frames": 300_000,
+        "eval_every": 50_000,
+        "eval_episodes": 50,
+        "final_eval_episodes": 100,
+    },
+    # Seconds: a smoke test of every output.
+    "tiny": {
+        "frames": 3_000,
+        "num_envs": 10,
+        "eval_every": 1_500,
+        "eval_episodes": 4,
+        "final_eval_episodes": 4,
+        "warmup_frames": 500,
+        "batch_size": 64,
+        "progress_bar": False,
+    },
+}
+_SKIPPED = {"scenario_kwargs"}
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _field_type(cls: type, field: dataclasses.Field) -> Any:
+    return typing.get_type_hints(cls)[field.name]
+
+
+def _add_dataclass_flags(parser: argparse.ArgumentParser, cls: type, group_title: str) -> None:
+    group = parser.add_argument_group(group_title)
+    for field in dataclasses.fields(cls):
+        if field.name in _SKIPPED or parser_has(parser, field.name):
+            continue
+        hint = _field_type(cls, field)
+        if dataclasses.is_dataclass(hint):
+            _add_dataclass_flags(parser, hint, f"{group_title}: {field.name}")
+            continue
+        default = (
+            field.default if field.default is not dataclasses.MISSING else field.default_factory()
+        )
+        kwargs: dict[str, Any] = {
+            "dest": field.name,
+            "default": None,
+            "help": f"default: {default}",
+        }
+        if hint is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif typing.get_origin(hint) is tuple:
+            kwargs["type"] = _int_tuple
+        elif hint in (int, float, str):
+            kwargs["type"] = hint
+        else:  # Optional[int]
+            kwargs["type"] = int
+        group.add_argument(_flag(field.name), **kwargs)
+
+
+def parser_has(parser: argparse.ArgumentParser, dest: str) -> bool:
+    return any(action.dest == dest for action in parser._actions)
+
+
+def _int_tuple(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(part) for part in text.split(",") if part)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from error
+    if not values or any(v <= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive sizes, got {text!r}")
+    return values
+
+
+def _scenario_kwarg(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def build_parser(algorithms: list[str], description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=description)
+    if len(algorithms) > 1:
+        parser.add_argument("--algorithm", choices=algorithms, required=True)
+    parser.add_argument(
+        "--out", type=Path, help="run directory (default: runs/<algo>_<task>_N<n>_s<seed>)"
+    )
+    parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR")
+    parser.add_argument(
+        "--preset", choices=sorted(PRESETS), help="a named budget (flags override it)"
+    )
+    parser.add_argument(
+        "--actions",
+        choices=("continuous", "discrete"),
+        default=None,
+        help="action mode (default: continuous)",
+    )
+    parser.add_argument(
+        "--scenario-kwarg", type=_scenario_kwarg, action="append", default=[], metavar="KEY=VALUE"
+    )
+    _add_dataclass_flags(parser, TrainConfig, "run")
+    for name in algorithms:
+        _add_dataclass_flags(parser, ALGORITHMS[name].config_cls, f"{name} hyperparameters")
+    return parser
+
+
+def _apply(cls: type, values: dict[str, Any], base: Any | None = None) -> Any:
+    kwargs = {}
+    for field in dataclasses.fields(cls):
+        hint = _field_type(cls, field)
+        current = getattr(base, field.name) if base is not None else None
+        if dataclasses.is_dataclass(hint):
+            kwargs[field.name] = _apply(hint, values, current)
+        elif values.get(field.name) is not None:
+            kwargs[field.name] = values[field.name]
+        elif base is not None:
+            kwargs[field.name] = current
+    return cls(**kwargs)
+
+
+def _from_dict(cls: type, data: dict[str, Any]) -> Any:
+    kwargs = {}
+    for field in dataclasses.fields(cls):
+        if field.name not in data:
+            continue
+        hint = _field_type(cls, field)
+        value = data[field.name]
+        if dataclasses.is_dataclass(hint):
+            value = _from_dict(hint, value)
+        elif typing.get_origin(hint) is tuple:
+            value = tuple(value)
+        kwargs[field.name] = value
+    return cls(**kwargs)
+
+
+def main(algorithms: list[str], description: str, argv: list[str] | None = None) -> dict[str, Any]:
+    parser = build_parser(algorithms, description)
+    args = parser.parse_args(argv)
+    command = shlex.join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
+    try:
+        if args.resume is not None:
+            trainer = _resume_trainer(args, command)
+        else:
+            trainer = _new_trainer(args, algorithms, command)
+    except (ValueError, FileExistsError, FileNotFoundError) as error:
+        parser.error(str(error))
+    return trainer.train()
+
+
+def _new_trainer(args: argparse.Namespace, algorithms: list[str], command: str) -> Trainer:
+    algorithm = getattr(args, "algorithm", None) or algorithms[0]
+    values = dict(PRESETS.get(args.preset, {})) if args.preset else {}
+    values.update({k: v for k, v in vars(args).items() if v is not None})
+    if args.actions is not None:
+        values["continuous_actions"] = args.actions == "continuous"
+    spec = ALGORITHMS[algorithm]
+    train_config = _apply(TrainConfig, values, TrainConfig())
+    train_config.scenario_kwargs = dict(args.scenario_kwarg)
+    algo_config = _apply(spec.config_cls, values, spec.config_cls())
+    algo_config.validate()
+    out = args.out or Path("runs") / (
+        f"{algorithm}_{train_config.scenario}_N{train_config.n_agents}_s{train_config.seed}"
+    )
+    return Trainer(
+        train_config,
+        lambda env: spec.recipe_cls(env, algo_config, device=train_config.device),
+        out,
+        algorithm=algorithm,
+        algorithm_config=algo_config.to_dict(),
+        command=command,
+    )
+
+
+def load_run_configs(run_dir: Path) -> tuple[str, TrainConfig, Any, dict[str, Any]]:
+    config_path = Path(run_dir) / "config.json"
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{run_dir} has no config.json: not a torchrl-cdc run directory")
+    saved = json.loads(config_path.read_text())
+    algorithm = saved["algorithm"]
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"{run_dir} was trained with unknown algorithm {algorithm!r}")
+    train_config = _from_dict(TrainConfig, saved["train"])
+    algo_config = _from_dict(ALGORITHMS[algorithm].config_cls, saved["algorithm_config"])
+    return algorithm, train_config, algo_config, saved
+
+
+def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:
+    algorithm, train_config, algo_config, saved = load_run_configs(args.resume)
+    spec = ALGORITHMS[algorithm]
+    return Trainer(
+        train_config,
+        lambda env: spec.recipe_cls(env, algo_config, device=train_config.device),
+        args.resume,
+        algorithm=algorithm,
+        algorithm_config=algo_config.to_dict(),
+        resume=True,
+        command=saved.get("command", command),
+    )

@@ -1,0 +1,61 @@
+"""Run configuration shared by every recipe: task, budget, collection, evaluation, outputs."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+LOGGERS = ("csv", "wandb", "tensorboard", "none")
+COLLECTORS = ("single", "multisync")
+
+
+@dataclass
+class TrainConfig:
+    """What to train on, for how long, and where to write it.
+
+    ``num_envs * steps_per_batch`` frames are collected between learning phases; with the
+    default 100 environments x 10 steps, CDC makes 10 updates per batch (one per 100 frames).
+    """
+
+    scenario: str = "formation"
+    n_agents: int = 4
+    frames: int = 2_500_000
+    seed: int = 0
+    num_envs: int = 100
+    steps_per_batch: int = 10
+    continuous_actions: bool = True
+    max_steps: int | None = None
+    device: str = "cpu"
+    collector: str = "single"
+    collector_workers: int = 2
+    eval_every: int = 100_000
+    eval_episodes: int = 50
+    final_eval_episodes: int = 100
+    logger: str = "csv"
+    wandb_project: str = "torchrl-cdc"
+    save_buffer: bool = True
+    progress_bar: bool = True
+    scenario_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def frames_per_batch(self) -> int:
+        return self.num_envs * self.steps_per_batch
+
+    def validate(self) -> None:
+        positive = ("n_agents", "frames", "num_envs", "steps_per_batch", "eval_every")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.eval_episodes <= 0 or self.final_eval_episodes <= 0:
+            raise ValueError("eval_episodes and final_eval_episodes must be positive")
+        if self.logger not in LOGGERS:
+            raise ValueError(f"logger must be one of {LOGGERS}, got {self.logger!r}")
+        if self.collector not in COLLECTORS:
+            raise ValueError(f"collector must be one of {COLLECTORS}, got {self.collector!r}")
+        if self.collector_workers <= 0:
+            raise ValueError("collector_workers must be positive")
+        if self.max_steps is not None and self.max_steps <= 0:
+            raise ValueError("max_steps must be positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)

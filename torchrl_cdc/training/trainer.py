@@ -1,0 +1,344 @@
+"""One trainer over any recipe: collection, learning, evaluation, checkpoints, resume, report.
+
+Outputs in the run directory:
+
+* ``config.json``: the full configuration (run and algorithm) and the code version;
+* ``curves.csv``: training and evaluation curves (plus the chosen logger's own files in ``logs/``);
+* ``checkpoints/last.pt`` and ``checkpoints/best.pt`` (best by evaluation reward, as the paper
+  reports its best model) and ``checkpoints/replay_buffer/`` for resume;
+* ``eval.json``: the final evaluation (``final_eval_episodes`` greedy episodes of the best model,
+  and of the last one) with the measured frames/s;
+* ``learning_curve.png``.
+
+Resume (``Trainer(..., resume=True)``) restores networks, targets, optimisers, exploration
+state, the replay buffer, the frame count and the RNG states, and stops at the same frame
+budget. Episodes in flight when the run was killed are not restored: the envs restart.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import EnvBase
+
+from torchrl_cdc.algorithms.base import OffPolicyRecipe, Recipe
+from torchrl_cdc.envs import PRIMARY_METRIC, evaluate, make_env
+from torchrl_cdc.training.checkpoint import (
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from torchrl_cdc.training.config import TrainConfig
+from torchrl_cdc.training.loggers import CurveWriter, make_logger
+from torchrl_cdc.training.plotting import plot_learning_curve
+
+RecipeFactory = Callable[[EnvBase], Recipe]
+
+
+def code_version() -> dict[str, Any]:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = bool(
+            subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=root,
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout.strip()
+        )
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = "unknown", False
+    from torchrl_cdc import __version__
+
+    return {"package": __version__, "commit": commit, "dirty": dirty}
+
+
+class Trainer:
+    """Train ``recipe_factory(env)`` on ``config`` and write everything to ``out_dir``."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        recipe_factory: RecipeFactory,
+        out_dir: str | Path,
+        *,
+        algorithm: str,
+        algorithm_config: dict[str, Any],
+        resume: bool = False,
+        command: str = "",
+    ) -> None:
+        config.validate()
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.checkpoint_dir = self.out_dir / "checkpoints"
+        self.algorithm = algorithm
+        self.algorithm_config = algorithm_config
+        self.command = command
+        self.resume = resume
+        if resume and not (self.checkpoint_dir / "last.pt").is_file():
+            raise FileNotFoundError(f"--resume: no checkpoint in {self.checkpoint_dir}")
+        if not resume and (self.checkpoint_dir / "last.pt").exists():
+            raise FileExistsError(
+                f"{self.out_dir} already holds a run; resume it with --resume or pick another --out"
+            )
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.checkpoint_dir.mkdir(exist_ok=True)
+
+        torch.manual_seed(config.seed)
+        self.device = torch.device(config.device)
+        self.env = self._make_env(config.num_envs, config.seed)
+        self.eval_env = self._make_env(config.eval_episodes, config.seed + 10_000)
+        self.recipe = recipe_factory(self.env)
+        self.primary_metric = PRIMARY_METRIC.get(config.scenario, "reward")
+
+        self.frames_done = 0
+        self.best_eval_reward = -math.inf
+        self.next_eval = config.eval_every
+        self.train_seconds = 0.0
+        if resume:
+            self._restore()
+        else:
+            self._write_config()
+        self.curves = CurveWriter(self.out_dir / "curves.csv")
+        self.logger = make_logger(
+            config.logger,
+            self.out_dir,
+            self.out_dir.name,
+            config.wandb_project,
+            self._full_config(),
+        )
+
+    def _make_env(self, num_envs: int, seed: int) -> EnvBase:
+        return make_env(
+            self.config.scenario,
+            self.config.n_agents,
+            num_envs,
+            seed=seed,
+            device=self.config.device,
+            continuous_actions=self.config.continuous_actions,
+            max_steps=self.config.max_steps,
+            **self.config.scenario_kwargs,
+        )
+
+    def _full_config(self) -> dict[str, Any]:
+        return {
+            "algorithm": self.algorithm,
+            "train": self.config.to_dict(),
+            "algorithm_config": self.algorithm_config,
+            "code_version": code_version(),
+            "command": self.command,
+        }
+
+    def _write_config(self) -> None:
+        with (self.out_dir / "config.json").open("w") as handle:
+            json.dump(self._full_config(), handle, indent=2, default=str)
+
+    def _make_collector(self, total_frames: int):
+        policy = self.recipe.collector_policy
+        if self.config.collector == "multisync":
+            workers = self.config.collector_workers
+            per_worker = max(self.config.num_envs // workers, 1)
+            seeds = [self.config.seed + 100 * (i + 1) + self.frames_done for i in range(workers)]
+            factories = [
+                (
+                    lambda s=s: make_env(
+                        self.config.scenario,
+                        self.config.n_agents,
+                        per_worker,
+                        seed=s,
+                        device=self.config.device,
+                        continuous_actions=self.config.continuous_actions,
+                        max_steps=self.config.max_steps,
+                        **self.config.scenario_kwargs,
+                    )
+                )
+                for s in seeds
+            ]
+            return MultiSyncCollector(
+                factories,
+                policy,
+                frames_per_batch=self.config.frames_per_batch,
+                total_frames=total_frames,
+                device=self.device,
+            )
+        return Collector(
+            self.env,
+            policy,
+            frames_per_batch=self.config.frames_per_batch,
+            total_frames=total_frames,
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ loop
+    def train(self) -> dict[str, Any]:
+        remaining = self.config.frames - self.frames_done
+        if remaining > 0:
+            self._collect_and_learn(remaining)
+        return self._finish()
+
+    def _collect_and_learn(self, remaining: int) -> None:
+        collector = self._make_collector(remaining)
+        recent_returns: deque[float] = deque(maxlen=20)
+        progress = None
+        if self.config.progress_bar:
+            from tqdm.auto import tqdm
+
+            progress = tqdm(total=self.config.frames, initial=self.frames_done, unit="frames")
+        window_start, window_frames = time.perf_counter(), 0
+        try:
+            batch_start = time.perf_counter()
+            for batch in collector:
+                frames = batch.numel()
+                info = self.recipe.learn(batch)
+                self.recipe.after_collection(frames)
+                self.frames_done += frames
+                window_frames += frames
+                self.train_seconds += time.perf_counter() - batch_start
+                episode_return = _finished_episode_return(batch)
+                if episode_return is not None:
+                    recent_returns.append(episode_return)
+                now = time.perf_counter()
+                if now - window_start > 5.0 or self.frames_done >= self.next_eval:
+                    fps = window_frames / max(now - window_start, 1e-9)
+                    row = {"phase": "train", "frames": self.frames_done, "train/fps": round(fps, 1)}
+                    if recent_returns:
+                        row["train/episode_return"] = sum(recent_returns) / len(recent_returns)
+                    row.update({f"train/{k}": v for k, v in info.items()})
+                    self._log(row)
+                    if progress is not None:
+                        progress.set_postfix(
+                            fps=f"{fps:.0f}",
+                            ret=f"{row.get('train/episode_return', float('nan')):.2f}",
+                        )
+                    window_start, window_frames = now, 0
+                if progress is not None:
+                    progress.update(frames)
+                if self.frames_done >= self.next_eval:
+                    self._periodic_eval()
+                    while self.next_eval <= self.frames_done:
+                        self.next_eval += self.config.eval_every
+                    self._save("last.pt")
+                    window_start, window_frames = time.perf_counter(), 0
+                batch_start = time.perf_counter()
+        finally:
+            collector.shutdown()
+            if progress is not None:
+                progress.close()
+        self._save("last.pt")
+
+    def _periodic_eval(self) -> dict[str, dict[str, float]]:
+        metrics = evaluate(self.recipe.policy, self.eval_env, self.config.eval_episodes)
+        row = {"phase": "eval", "frames": self.frames_done}
+        row.update({f"eval/{name}": stats["mean"] for name, stats in metrics.items()})
+        self._log(row)
+        if metrics["reward"]["mean"] > self.best_eval_reward:
+            self.best_eval_reward = metrics["reward"]["mean"]
+            self._save("best.pt", with_buffer=False)
+        return metrics
+
+    def _log(self, row: dict[str, Any]) -> None:
+        self.curves.write(row)
+        if self.logger is not None:
+            for key, value in row.items():
+                if key not in ("phase", "frames") and isinstance(value, (int, float)):
+                    self.logger.log_scalar(key, value, step=self.frames_done)
+
+    # ------------------------------------------------------------ checkpoint
+    def _save(self, name: str, with_buffer: bool = True) -> None:
+        payload = {
+            "recipe": self.recipe.state_dict(),
+            "policy": self.recipe.policy.state_dict(),
+            "frames_done": self.frames_done,
+            "best_eval_reward": self.best_eval_reward,
+            "next_eval": self.next_eval,
+            "train_seconds": self.train_seconds,
+            "rng": rng_state(),
+        }
+        save_checkpoint(self.checkpoint_dir / name, payload)
+        if with_buffer and self.config.save_buffer and isinstance(self.recipe, OffPolicyRecipe):
+            self.recipe.replay_buffer.dumps(self.checkpoint_dir / "replay_buffer")
+
+    def _restore(self) -> None:
+        state = load_checkpoint(self.checkpoint_dir / "last.pt", map_location=self.device)
+        self.recipe.load_state_dict(state["recipe"])
+        self.frames_done = int(state["frames_done"])
+        self.best_eval_reward = float(state["best_eval_reward"])
+        self.next_eval = int(state["next_eval"])
+        self.train_seconds = float(state["train_seconds"])
+        set_rng_state(state["rng"])
+        buffer_dir = self.checkpoint_dir / "replay_buffer"
+        if isinstance(self.recipe, OffPolicyRecipe) and buffer_dir.is_dir():
+            self.recipe.replay_buffer.loads(buffer_dir)
+
+    # ---------------------------------------------------------------- finish
+    def _finish(self) -> dict[str, Any]:
+        last_metrics = evaluate(
+            self.recipe.policy, self._final_env(), self.config.final_eval_episodes
+        )
+        best_path = self.checkpoint_dir / "best.pt"
+        if best_path.is_file():
+            best_state = load_checkpoint(best_path, map_location=self.device)
+            self.recipe.policy.load_state_dict(best_state["policy"])
+            best_metrics = evaluate(
+                self.recipe.policy, self._final_env(), self.config.final_eval_episodes
+            )
+            best_frames = int(best_state["frames_done"])
+        else:
+            best_metrics, best_frames = last_metrics, self.frames_done
+        report = {
+            "algorithm": self.algorithm,
+            "scenario": self.config.scenario,
+            "n_agents": self.config.n_agents,
+            "seed": self.config.seed,
+            "frames": self.frames_done,
+            "episodes": self.config.final_eval_episodes,
+            "primary_metric": self.primary_metric,
+            "metrics": best_metrics,
+            "best_checkpoint_frames": best_frames,
+            "last_metrics": last_metrics,
+            "train_seconds": round(self.train_seconds, 2),
+            "frames_per_second": round(self.frames_done / max(self.train_seconds, 1e-9), 1),
+            "code_version": code_version(),
+            "command": self.command,
+        }
+        with (self.out_dir / "eval.json").open("w") as handle:
+            json.dump(report, handle, indent=2)
+        plot_learning_curve(
+            self.out_dir / "curves.csv",
+            self.out_dir / "learning_curve.png",
+            title=f"{self.algorithm} on {self.config.scenario}, N={self.config.n_agents}",
+        )
+        if (
+            self.logger is not None
+            and hasattr(self.logger, "experiment")
+            and self.config.logger == "wandb"
+        ):
+            self.logger.experiment.finish()
+        return report
+
+    def _final_env(self) -> EnvBase:
+        return self._make_env(self.config.final_eval_episodes, self.config.seed + 20_000)
+
+
+def _finished_episode_return(batch: TensorDictBase) -> float | None:
+    done = batch.get(("next", "done"))
+    key = ("next", "agents", "episode_reward")
+    if key not in batch.keys(include_nested=True) or not done.any():
+        return None
+    returns = batch.get(key).mean(dim=(-2, -1))
+    return float(returns[done.squeeze(-1)].mean())
