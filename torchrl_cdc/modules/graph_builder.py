@@ -5,8 +5,8 @@ Implements the paper's Eq. 1 and Eq. 2 (Section 3.2):
 * Eq. 1: ``c_uv = c_vu = phi_c(o_u, o_v)``, a symmetric local message for every pair of agents;
 * Eq. 2: ``s_uv = s_vu = sigmoid(phi_s(c_uv))``, the edge weight of the communication graph.
 
-Symmetry is exact: ``phi_c`` is applied to both orderings of the pair and the two results are
-averaged. Self-loops are left out of ``S`` by default (its diagonal is zero), while the self
+Symmetry is exact: ``phi_c`` pools both orderings of the pair at its first hidden layer (see
+:class:`PairwiseGraph`). Self-loops are left out of ``S`` by default (its diagonal is zero), while the self
 message ``c_uu = phi_c(o_u, o_u)`` is still produced, because Eq. 7's sum runs over all ``v``.
 """
 
@@ -22,7 +22,15 @@ from torchrl.modules import MLP
 
 
 class PairwiseGraph(nn.Module):
-    """Maps per-agent observations ``(..., N, obs)`` to ``c (..., N, N, F)`` and ``s (..., N, N)``."""
+    """Maps per-agent observations ``(..., N, obs)`` to ``c (..., N, N, F)`` and ``s (..., N, N)``.
+
+    ``phi_c`` is symmetric by construction: its first hidden layer pools both orderings of the
+    pair, ``h_uv = act(A o_u + B o_v + b) + act(A o_v + B o_u + b)``, and the remaining layers map
+    ``h_uv`` to ``c_uv``. Pooling at the first layer (rather than averaging two full forward
+    passes) lets the deeper layers run once per unordered pair, ``N (N + 1) / 2`` rows instead
+    of ``N^2``, and ``phi_s`` only on the ``N (N - 1) / 2`` off-diagonal pairs; this halves the
+    cost of the graph builder, which dominates a CDC update.
+    """
 
     def __init__(
         self,
@@ -37,13 +45,19 @@ class PairwiseGraph(nn.Module):
             raise ValueError(
                 f"observation_dim and message_dim must be positive, got {observation_dim}, {message_dim}"
             )
+        if not hidden_sizes:
+            raise ValueError("hidden_sizes needs at least one layer")
         self.observation_dim = observation_dim
         self.message_dim = message_dim
         self.self_loops = self_loops
+        first = hidden_sizes[0]
+        self.receiver_layer = nn.Linear(observation_dim, first)
+        self.sender_layer = nn.Linear(observation_dim, first, bias=False)
+        self.first_activation = activation()
         self.message_net = MLP(
-            in_features=2 * observation_dim,
+            in_features=first,
             out_features=message_dim,
-            num_cells=list(hidden_sizes),
+            num_cells=list(hidden_sizes[1:]),
             activation_class=activation,
         )
         self.strength_net = MLP(
@@ -52,6 +66,18 @@ class PairwiseGraph(nn.Module):
             num_cells=list(hidden_sizes),
             activation_class=activation,
         )
+        self._index_cache: dict[tuple[int, torch.device], tuple[torch.Tensor, ...]] = {}
+
+    def _pair_indices(self, n_agents: int, device: torch.device) -> tuple[torch.Tensor, ...]:
+        key = (n_agents, device)
+        if key not in self._index_cache:
+            rows, cols = torch.triu_indices(n_agents, n_agents, device=device)
+            position = torch.empty(n_agents, n_agents, dtype=torch.long, device=device)
+            position[rows, cols] = torch.arange(rows.numel(), device=device)
+            position[cols, rows] = torch.arange(rows.numel(), device=device)
+            off_diagonal = (rows != cols).nonzero().squeeze(-1)
+            self._index_cache[key] = (rows, cols, position, off_diagonal)
+        return self._index_cache[key]
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if observation.shape[-1] != self.observation_dim:
@@ -60,14 +86,21 @@ class PairwiseGraph(nn.Module):
                 f"got shape {tuple(observation.shape)}"
             )
         n_agents = observation.shape[-2]
-        receiver = observation.unsqueeze(-2).expand(*observation.shape[:-1], n_agents, -1)
-        sender = receiver.transpose(-2, -3)
-        ordered = self.message_net(torch.cat([receiver, sender], dim=-1))
-        messages = 0.5 * (ordered + ordered.transpose(-2, -3))
-        strength = torch.sigmoid(self.strength_net(messages)).squeeze(-1)
-        if not self.self_loops:
-            eye = torch.eye(n_agents, dtype=torch.bool, device=strength.device)
-            strength = strength.masked_fill(eye, 0.0)
+        rows, cols, position, off_diagonal = self._pair_indices(n_agents, observation.device)
+        as_receiver = self.receiver_layer(observation)
+        as_sender = self.sender_layer(observation)
+        pooled = self.first_activation(
+            as_receiver[..., rows, :] + as_sender[..., cols, :]
+        ) + self.first_activation(as_receiver[..., cols, :] + as_sender[..., rows, :])
+        pair_messages = self.message_net(pooled)
+        messages = pair_messages[..., position.reshape(-1), :].unflatten(-2, (n_agents, n_agents))
+        if self.self_loops:
+            pair_strength = torch.sigmoid(self.strength_net(pair_messages)).squeeze(-1)
+        else:
+            off_strength = torch.sigmoid(self.strength_net(pair_messages[..., off_diagonal, :]))
+            pair_strength = off_strength.new_zeros(*off_strength.shape[:-2], rows.numel())
+            pair_strength = pair_strength.index_copy(-1, off_diagonal, off_strength.squeeze(-1))
+        strength = pair_strength[..., position.reshape(-1)].unflatten(-1, (n_agents, n_agents))
         return messages, strength
 
 

@@ -5,7 +5,7 @@ Outputs in the run directory:
 * ``config.json``: the full configuration (run and algorithm) and the code version;
 * ``curves.csv``: training and evaluation curves (plus the chosen logger's own files in ``logs/``);
 * ``checkpoints/last.pt`` and ``checkpoints/best.pt`` (best by evaluation reward, as the paper
-  reports its best model) and ``checkpoints/replay_buffer/`` for resume;
+  reports its best model) and ``checkpoints/replay_buffer.pt`` for resume;
 * ``eval.json``: the final evaluation (``final_eval_episodes`` greedy episodes of the best model,
   and of the last one) with the measured frames/s;
 * ``learning_curve.png``.
@@ -33,6 +33,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_cdc.algorithms.base import OffPolicyRecipe, Recipe
 from torchrl_cdc.envs import PRIMARY_METRIC, evaluate, make_env
+from torchrl_cdc.training.buffer_io import load_replay_buffer, save_replay_buffer
 from torchrl_cdc.training.checkpoint import (
     load_checkpoint,
     rng_state,
@@ -271,7 +272,7 @@ class Trainer:
         }
         save_checkpoint(self.checkpoint_dir / name, payload)
         if with_buffer and self.config.save_buffer and isinstance(self.recipe, OffPolicyRecipe):
-            self.recipe.replay_buffer.dumps(self.checkpoint_dir / "replay_buffer")
+            save_replay_buffer(self.recipe.replay_buffer, self.checkpoint_dir / "replay_buffer.pt")
 
     def _restore(self) -> None:
         state = load_checkpoint(self.checkpoint_dir / "last.pt", map_location=self.device)
@@ -281,9 +282,9 @@ class Trainer:
         self.next_eval = int(state["next_eval"])
         self.train_seconds = float(state["train_seconds"])
         set_rng_state(state["rng"])
-        buffer_dir = self.checkpoint_dir / "replay_buffer"
-        if isinstance(self.recipe, OffPolicyRecipe) and buffer_dir.is_dir():
-            self.recipe.replay_buffer.loads(buffer_dir)
+        buffer_path = self.checkpoint_dir / "replay_buffer.pt"
+        if isinstance(self.recipe, OffPolicyRecipe) and buffer_path.is_file():
+            load_replay_buffer(self.recipe.replay_buffer, buffer_path)
 
     # ---------------------------------------------------------------- finish
     def _finish(self) -> dict[str, Any]:
