@@ -1,0 +1,98 @@
+"""Line Control (Pesce & Montana, Section 4.1) as a vectorised VMAS scenario.
+
+The paper takes the task from Agarwal, Kumar & Sycara (2019) (their ``simple_line``); this
+follows their code:
+
+* ``N`` agents of radius 0.03 spawn uniformly in ``[-1, 1]^2``; two landmarks of radius 0.02:
+  ``L0`` uniform in ``[-0.25, 0.25]^2`` and ``L1 = L0 + 1.25 (cos t, sin t)`` with ``t``
+  uniform in ``[0, 2*pi)``, turned by 5 degree steps until ``L1`` lies strictly inside
+  ``[-1, 1]^2`` (done for all 72 candidate turns at once; one always fits since
+  ``|L0| <= 0.25``).
+* Targets, fixed at reset: ``N`` evenly spaced points from ``L0`` to ``L1`` inclusive.
+* Optimal agent-target assignment every step, team reward ``-mean_i min(d_i, 2)`` and success
+  when every ``d_i < 0.05``, as in :mod:`.formation`.
+* Observation ``[vel, pos, L0 - pos, L1 - pos]`` (8 values, whatever ``N``).
+* Horizon 50 steps.
+
+Scenario kwargs: ``collisions`` (default ``True``, as Agarwal et al.'s agents collide) and
+``terminate_on_success`` (default ``False``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import torch
+from vmas.simulator.core import World
+
+from torchrl_cdc.envs.base import ARENA_HALF_WIDTH, SwarmScenario
+from torchrl_cdc.envs.formation import assignment_outcome
+
+LINE_LENGTH = 1.25
+TURN_STEP = math.radians(5)
+TURN_CANDIDATES = 72  # a full turn in 5 degree steps
+
+
+class LineScenario(SwarmScenario):
+    """Line Control: spread evenly along the segment between the two landmarks."""
+
+    name: ClassVar[str] = "line"
+    horizon: ClassVar[int] = 50
+    scenario_defaults: ClassVar[dict[str, Any]] = {
+        "collisions": True,
+        "terminate_on_success": False,
+    }
+    agent_radius: ClassVar[float] = 0.03
+    landmark_radius: ClassVar[float] = 0.02
+    start_half_width: ClassVar[float] = 0.25
+
+    def build_entities(self, world: World) -> None:
+        for i in range(self.n_agents):
+            world.add_agent(self.make_agent(i, self.agent_radius, self.config["collisions"]))
+        for i in range(2):
+            world.add_landmark(self.make_landmark(i, self.landmark_radius))
+        self.landmark_pos = torch.zeros(world.batch_dim, 2, world.dim_p, device=world.device)
+        self.target_pos = torch.zeros(
+            world.batch_dim, self.n_agents, world.dim_p, device=world.device
+        )
+
+    def reset_entities(self, env_index: int | None) -> None:
+        device = self.world.device
+        self.place(
+            self.world.agents, self.uniform(env_index, self.n_agents, ARENA_HALF_WIDTH), env_index
+        )
+        start = self.uniform(env_index, 1, self.start_half_width)[:, 0]  # [b, 2]
+        first_turn = 2 * math.pi * torch.rand(start.shape[0], 1, device=device)
+        turns = first_turn + TURN_STEP * torch.arange(TURN_CANDIDATES, device=device)
+        ends = start.unsqueeze(1) + LINE_LENGTH * torch.stack((turns.cos(), turns.sin()), dim=-1)
+        inside = (ends.abs() < ARENA_HALF_WIDTH).all(-1)  # [b, 72]
+        chosen = inside.int().argmax(-1)  # first candidate inside
+        angle = turns.gather(1, chosen.unsqueeze(1))  # [b, 1]
+        direction = torch.cat((angle.cos(), angle.sin()), dim=-1)  # [b, 2]
+        end = start + LINE_LENGTH * direction
+        landmarks = torch.stack((start, end), dim=1)
+        fractions = torch.linspace(0, 1, self.n_agents, device=device).view(1, -1, 1)
+        targets = start.unsqueeze(1) + fractions * (LINE_LENGTH * direction).unsqueeze(1)
+        self.place(self.world.landmarks, landmarks, env_index)
+        self.store(self.landmark_pos, landmarks, env_index)
+        self.store(self.target_pos, targets, env_index)
+
+    def compute_step_state(self) -> dict[str, Any]:
+        positions = self.agent_positions()
+        velocities = self.agent_velocities()
+        outcome = assignment_outcome(positions, self.target_pos)
+        start = self.landmark_pos[:, :1] - positions
+        end = self.landmark_pos[:, 1:] - positions
+        return {
+            "obs": torch.cat((velocities, positions, start, end), dim=-1),
+            "reward": outcome["reward"],
+            "success": outcome["success"],
+            "targets": self.target_pos.clone(),
+            "assignment": outcome["assignment"],
+            "info": {
+                "success": outcome["success"].float(),
+                "distance": outcome["matched_distance"].mean(-1),
+                "matched_distance": outcome["matched_distance"],
+            },
+        }

@@ -1,0 +1,150 @@
+"""Construction of the CDC task environments as TorchRL envs (Pesce & Montana, Section 4.1).
+
+:func:`make_env` builds one of the four swarm tasks as a ``torchrl.envs.VmasEnv`` over the
+scenario classes of this package, with a ``RewardSum`` transform writing
+``("agents", "episode_reward")``. Keys, for ``num_envs`` environments and ``N`` agents:
+``("agents", "observation")`` ``[num_envs, N, obs_dim]``, ``("agents", "action")``
+(``[num_envs, N, 2]`` continuous or ``[num_envs, N]`` categorical over 5),
+``("agents", "reward")`` ``[num_envs, N, 1]`` (the team reward, equal for all agents),
+``("agents", "info", ...)`` ``[num_envs, N, ...]`` and root ``"done"``/``"terminated"``
+``[num_envs, 1]``. The name ``"simple_spread_v3"`` builds the PettingZoo (mpe2) counterpart of
+Navigation Control instead, see :mod:`.pettingzoo`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from torchrl.envs import EnvBase, TransformedEnv, VmasEnv
+from torchrl.envs.transforms import RewardSum
+
+from torchrl_cdc.envs.base import SwarmScenario
+from torchrl_cdc.envs.formation import FormationScenario
+from torchrl_cdc.envs.line import LineScenario
+from torchrl_cdc.envs.navigation import NavigationScenario
+from torchrl_cdc.envs.pack import PackScenario
+from torchrl_cdc.envs.pettingzoo import PETTINGZOO_SCENARIOS, make_pettingzoo_env, pettingzoo_info
+
+SCENARIO_CLASSES: dict[str, type[SwarmScenario]] = {
+    scenario.name: scenario
+    for scenario in (NavigationScenario, FormationScenario, LineScenario, PackScenario)
+}
+SCENARIOS: tuple[str, ...] = tuple(SCENARIO_CLASSES)
+GROUP = "agents"
+EPISODE_REWARD_KEY = (GROUP, "episode_reward")
+
+
+def make_env(
+    name: str,
+    n_agents: int,
+    num_envs: int,
+    *,
+    seed: int | None,
+    device: str = "cpu",
+    continuous_actions: bool = True,
+    max_steps: int | None = None,
+    **scenario_kwargs: Any,
+) -> TransformedEnv:
+    """Build task ``name`` with ``n_agents`` agents in ``num_envs`` vectorised environments.
+
+    Args:
+        name: one of :data:`SCENARIOS` (or ``"simple_spread_v3"`` for mpe2's PettingZoo env).
+        n_agents: team size (at least 2; Pack needs 3: two leaders and a member).
+        num_envs: number of vectorised environments (the env's batch size).
+        seed: seed of the environment's random stream.
+        device: torch device of the simulation.
+        continuous_actions: 2-D force actions if ``True``, else MPE's 5 discrete actions.
+        max_steps: episode length; ``None`` uses the paper's (25 for navigation, 50 otherwise).
+        **scenario_kwargs: task options, see each scenario's docstring (e.g. ``collisions``,
+            ``terminate_on_success``, ``catch_radius``).
+
+    Raises:
+        ValueError: unknown task name, invalid team size, unknown or invalid scenario kwargs.
+    """
+    if name in PETTINGZOO_SCENARIOS:
+        return make_pettingzoo_env(
+            name,
+            n_agents,
+            num_envs=num_envs,
+            seed=seed,
+            device=device,
+            continuous_actions=continuous_actions,
+            max_steps=max_steps,
+            **scenario_kwargs,
+        )
+    if name not in SCENARIO_CLASSES:
+        raise ValueError(
+            f"unknown task {name!r}; choose one of {SCENARIOS} or {PETTINGZOO_SCENARIOS}"
+        )
+    scenario_class = SCENARIO_CLASSES[name]
+    if "mpe_discrete_actions" in scenario_kwargs:
+        raise ValueError("mpe_discrete_actions is set by continuous_actions; do not pass it")
+    config = scenario_class.validate_config(n_agents, scenario_kwargs)
+    _check_positive_int("num_envs", num_envs)
+    if max_steps is not None:
+        _check_positive_int("max_steps", max_steps)
+    base = VmasEnv(
+        scenario_class(),
+        num_envs=num_envs,
+        device=device,
+        continuous_actions=continuous_actions,
+        max_steps=scenario_class.horizon if max_steps is None else max_steps,
+        seed=seed,
+        n_agents=n_agents,
+        mpe_discrete_actions=not continuous_actions,
+        **config,
+    )
+    return TransformedEnv(base, RewardSum(in_keys=[base.reward_key], out_keys=[EPISODE_REWARD_KEY]))
+
+
+def scenario_name(env: EnvBase) -> str:
+    """The task name (one of :data:`SCENARIOS`) of an env built by :func:`make_env`.
+
+    The PettingZoo ``simple_spread_v3`` env counts as ``"navigation"``.
+    """
+    scenario = _swarm_scenario(env)
+    if scenario is not None:
+        return scenario.name
+    info = pettingzoo_info(env)
+    if info is not None:
+        return info.task
+    raise ValueError(f"{type(env).__name__} was not built by torchrl_cdc.envs.make_env")
+
+
+def episode_horizon(env: EnvBase) -> int:
+    """The fixed episode length of an env built by :func:`make_env`."""
+    scenario = _swarm_scenario(env)
+    if scenario is not None:
+        horizon = _base(env)._env.max_steps
+        if horizon is None:
+            raise ValueError("env has no episode horizon (max_steps=None)")
+        return int(horizon)
+    info = pettingzoo_info(env)
+    if info is not None:
+        return info.horizon
+    raise ValueError(f"{type(env).__name__} was not built by torchrl_cdc.envs.make_env")
+
+
+def scenario_of(env: EnvBase) -> SwarmScenario:
+    """The live :class:`SwarmScenario` behind a VMAS env built by :func:`make_env`."""
+    scenario = _swarm_scenario(env)
+    if scenario is None:
+        raise ValueError(f"{type(env).__name__} is not a torchrl_cdc VMAS env")
+    return scenario
+
+
+def _base(env: EnvBase) -> EnvBase:
+    return env.base_env if isinstance(env, TransformedEnv) else env
+
+
+def _swarm_scenario(env: EnvBase) -> SwarmScenario | None:
+    base = _base(env)
+    if not isinstance(base, VmasEnv):
+        return None
+    scenario = base._env.scenario
+    return scenario if isinstance(scenario, SwarmScenario) else None
+
+
+def _check_positive_int(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
