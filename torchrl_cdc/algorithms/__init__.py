@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule, Recipe
 from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
+from torchrl_cdc.algorithms.maddpg import MADDPGConfig, MADDPGRecipe
 
 
 @dataclass(frozen=True)
@@ -16,6 +17,7 @@ class AlgorithmSpec:
 
 ALGORITHMS: dict[str, AlgorithmSpec] = {
     "cdc": AlgorithmSpec(CDCConfig, CDCRecipe),
+    "maddpg": AlgorithmSpec(MADDPGConfig, MADDPGRecipe),
 }
 
 __all__ = [
@@ -23,6 +25,8 @@ __all__ = [
     "AlgorithmSpec",
     "CDCConfig",
     "CDCRecipe",
+    "MADDPGConfig",
+    "MADDPGRecipe",
     "OffPolicyRecipe",
     "OffPolicySchedule",
     "Recipe",

@@ -33,6 +33,21 @@ TRANSITION_KEYS = (
 )
 
 
+def broadcast_group_flags(batch: TensorDictBase, group: str = "agents") -> TensorDictBase:
+    """Copy the root ``done``/``terminated`` of ``next`` into ``group`` with the reward's shape.
+
+    VMAS writes these flags once per env; TorchRL's losses read them next to the per-agent
+    reward (as in TorchRL's multi-agent examples).
+    """
+    reward_shape = batch.get(("next", group, "reward")).shape
+    for flag in ("done", "terminated"):
+        if (("next", group, flag)) in batch.keys(include_nested=True):
+            continue
+        value = batch.get(("next", flag))
+        batch.set(("next", group, flag), value.unsqueeze(-2).expand(reward_shape))
+    return batch
+
+
 class Recipe(abc.ABC):
     """An algorithm bound to an environment's specs."""
 
@@ -93,7 +108,7 @@ class OffPolicyRecipe(Recipe):
         """One gradient step (and target update) on a sampled batch."""
 
     def learn(self, batch: TensorDictBase) -> dict[str, float]:
-        transitions = batch.select(*TRANSITION_KEYS).reshape(-1)
+        transitions = broadcast_group_flags(batch.select(*TRANSITION_KEYS).reshape(-1))
         self.replay_buffer.extend(transitions)
         self.frames_seen += transitions.numel()
         if self.frames_seen < self.schedule.warmup_frames:

@@ -176,6 +176,7 @@ class Trainer:
                 frames_per_batch=self.config.frames_per_batch,
                 total_frames=total_frames,
                 device=self.device,
+                auto_register_policy_transforms=True,
             )
         return Collector(
             self.env,
@@ -183,6 +184,7 @@ class Trainer:
             frames_per_batch=self.config.frames_per_batch,
             total_frames=total_frames,
             device=self.device,
+            auto_register_policy_transforms=True,
         )
 
     # ------------------------------------------------------------------ loop
@@ -236,6 +238,9 @@ class Trainer:
                     self._save("last.pt")
                     window_start, window_frames = time.perf_counter(), 0
                 batch_start = time.perf_counter()
+        except KeyboardInterrupt:
+            self._save("last.pt")
+            raise
         finally:
             collector.shutdown()
             if progress is not None:

@@ -1,0 +1,131 @@
+"""The trainer end to end on tiny budgets: outputs, resume, bad flags, loggers, evaluation."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_cdc.envs import SCENARIOS
+from torchrl_cdc.training import cli
+from torchrl_cdc.training.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+OUTPUTS = (
+    "config.json",
+    "curves.csv",
+    "eval.json",
+    "learning_curve.png",
+    "checkpoints/last.pt",
+    "checkpoints/best.pt",
+    "checkpoints/replay_buffer.pt",
+)
+
+
+def tiny(out: Path, *extra: str) -> list[str]:
+    return ["--preset", "tiny", "--out", str(out), "--logger", "csv", *extra]
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_tiny_run_writes_every_output(tmp_path, scenario):
+    out = tmp_path / scenario
+    report = cli.main(["cdc"], "test", tiny(out, "--scenario", scenario, "--n-agents", "4"))
+    for name in OUTPUTS:
+        assert (out / name).is_file(), name
+    saved = json.loads((out / "eval.json").read_text())
+    assert saved["frames"] == report["frames"] >= 3_000
+    assert saved["scenario"] == scenario
+    assert all(torch.isfinite(torch.tensor(v["mean"])) for v in saved["metrics"].values())
+    assert saved["frames_per_second"] > 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["train"]["scenario"] == scenario and config["algorithm_config"]["delta"] == 0.05
+    assert config["code_version"]["commit"]
+
+
+def test_discrete_actions_run(tmp_path):
+    out = tmp_path / "discrete"
+    cli.main(["cdc"], "test", tiny(out, "--actions", "discrete"))
+    assert (out / "eval.json").is_file()
+
+
+def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    args = tiny(out, "--frames", "4000", "--eval-every", "1000")
+    from torchrl_cdc.algorithms.cdc import CDCRecipe
+
+    original_learn = CDCRecipe.learn
+
+    def dying_learn(self, batch):
+        if self.frames_seen >= 2_000:
+            raise KeyboardInterrupt
+        return original_learn(self, batch)
+
+    monkeypatch.setattr(CDCRecipe, "learn", dying_learn)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(["cdc"], "test", args)
+    killed = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert 0 < killed["frames_done"] < 4_000
+    assert not (out / "eval.json").exists()
+    monkeypatch.setattr(CDCRecipe, "learn", original_learn)
+
+    report = cli.main(["cdc"], "test", ["--resume", str(out)])
+    assert report["frames"] == 4_000
+    final = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert final["recipe"]["counters"]["frames_seen"] == 4_000
+    # the restored optimiser kept its step count across the restart
+    steps = [s["step"] for s in final["recipe"]["critic_optimizer"]["state"].values()]
+    assert min(steps) > killed["recipe"]["counters"]["updates_done"] - 1_000
+
+
+def test_existing_run_is_not_overwritten(tmp_path):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    before = (out / "eval.json").read_bytes()
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", tiny(out))
+    assert (out / "eval.json").read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--scenario", "juggling"], "juggling"),
+        (["--frames", "-5"], "frames"),
+        (["--weighting", "telepathy"], "weighting"),
+        (["--delta", "2"], "delta"),
+        (["--logger", "paper"], "logger"),
+        (["--hidden-sizes", "64,x"], "comma-separated"),
+        (["--resume", "/nonexistent/run"], "config.json"),
+    ],
+)
+def test_bad_flags_give_clear_errors(tmp_path, capsys, flags, message):
+    with pytest.raises(SystemExit) as raised:
+        cli.main(["cdc"], "test", tiny(tmp_path / "bad", *flags))
+    assert raised.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="wandb not installed")
+def test_wandb_logger_runs_offline(tmp_path, monkeypatch):
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    out = tmp_path / "wandb_run"
+    cli.main(["cdc"], "test", tiny(out, "--logger", "wandb"))
+    assert any((out / "wandb").glob("offline-run-*"))
+
+
+def test_evaluate_script_with_another_team_size(tmp_path):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import evaluate as evaluate_script
+    finally:
+        sys.path.pop(0)
+    result = evaluate_script.main([str(out), "--n-agents", "6", "--episodes", "4"])
+    assert result["n_agents"] == 6 and result["trained_n_agents"] == 4
+    assert set(result["metrics"]) >= {"reward", "success", "time"}

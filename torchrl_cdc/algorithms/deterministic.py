@@ -1,0 +1,139 @@
+"""Shared machinery of the DDPG-family recipes (CDC and MADDPG).
+
+Given an actor, a critic and a DDPG-style loss, it builds the two Adam optimisers, the
+``SoftUpdate`` of the target networks, the exploration module of the collector, the update step
+with gradient clipping, and the checkpoint state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
+from torchrl.objectives import LossModule, SoftUpdate, ValueEstimators
+
+from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule
+
+EXPLORATIONS = ("gaussian", "ou")
+
+
+@dataclass
+class DeterministicActorCriticConfig:
+    """Optimisation and exploration settings (paper defaults, Section 4.2)."""
+
+    lr_actor: float = 1e-4
+    lr_critic: float = 1e-3
+    gamma: float = 0.95
+    tau: float = 0.01
+    max_grad_norm: float = 1.0
+    exploration: str = "gaussian"
+    sigma_init: float = 0.3
+    sigma_end: float = 0.3
+    sigma_anneal_frames: int = 1_000_000
+    schedule: OffPolicySchedule = field(default_factory=OffPolicySchedule)
+
+    def validate(self) -> None:
+        if self.exploration not in EXPLORATIONS:
+            raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {self.exploration!r}")
+        if not 0.0 < self.tau <= 1.0 or not 0.0 <= self.gamma <= 1.0:
+            raise ValueError("tau must be in (0, 1] and gamma in [0, 1]")
+        if self.lr_actor <= 0 or self.lr_critic <= 0:
+            raise ValueError("learning rates must be positive")
+        if self.sigma_end > self.sigma_init or self.sigma_end < 0:
+            raise ValueError("need 0 <= sigma_end <= sigma_init")
+
+
+class DeterministicActorCriticRecipe(OffPolicyRecipe):
+    """An off-policy recipe around ``loss_module`` (a ``DDPGLoss`` or subclass)."""
+
+    def __init__(
+        self,
+        actor: TensorDictModuleBase,
+        loss_module: LossModule,
+        action_spec,
+        is_discrete: bool,
+        config: DeterministicActorCriticConfig,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        super().__init__(config.schedule, device)
+        self.config = config
+        self.actor = actor
+        self.policy = actor
+        self.loss_module = loss_module
+        self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
+        self.target_updater = SoftUpdate(self.loss_module, tau=config.tau)
+        self.actor_optimizer = torch.optim.Adam(
+            self.loss_module.actor_network_params.flatten_keys().values(), lr=config.lr_actor
+        )
+        self.critic_optimizer = torch.optim.Adam(
+            self.loss_module.value_network_params.flatten_keys().values(), lr=config.lr_critic
+        )
+        self.exploration_module = None if is_discrete else self._make_exploration(action_spec)
+        if self.exploration_module is None:
+            # Discrete heads sample Gumbel-softmax actions when exploring.
+            self.collector_policy = actor
+        else:
+            self.collector_policy = TensorDictSequential(actor, self.exploration_module)
+
+    def _make_exploration(self, action_spec):
+        common = {"spec": action_spec.to(self.device), "action_key": ("agents", "action")}
+        steps = max(self.config.sigma_anneal_frames, 1)
+        if self.config.exploration == "gaussian":
+            return AdditiveGaussianModule(
+                sigma_init=float(self.config.sigma_init),
+                sigma_end=float(self.config.sigma_end),
+                annealing_num_steps=steps,
+                **common,
+            ).to(self.device)
+        return OrnsteinUhlenbeckProcessModule(
+            annealing_num_steps=steps,
+            sigma=float(self.config.sigma_init),
+            sigma_min=float(self.config.sigma_end),
+            is_init_key="is_init",
+            **common,
+        ).to(self.device)
+
+    def after_collection(self, frames: int) -> None:
+        if self.exploration_module is not None and self.config.sigma_end < self.config.sigma_init:
+            self.exploration_module.step(frames)
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        losses = self.loss_module(batch)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        # The actor loss sees detached critic parameters and the value loss sees stored actions,
+        # so one backward pass gives both gradients.
+        (losses["loss_actor"] + losses["loss_value"]).backward()
+        for optimizer in (self.critic_optimizer, self.actor_optimizer):
+            params = [p for group in optimizer.param_groups for p in group["params"]]
+            torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
+            optimizer.step()
+        self.target_updater.step()
+        return {
+            key: float(value.detach().float().mean())
+            for key, value in losses.items()
+            if key.startswith("loss") or value.numel() == 1
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        state: dict[str, Any] = {
+            "loss_module": self.loss_module.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "counters": self.counters(),
+        }
+        if self.exploration_module is not None:
+            state["exploration"] = self.exploration_module.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.loss_module.load_state_dict(state["loss_module"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        if self.exploration_module is not None and "exploration" in state:
+            self.exploration_module.load_state_dict(state["exploration"])
+        self.load_counters(state["counters"])

@@ -1,0 +1,55 @@
+"""MADDPG baseline (Lowe et al., 2017) from TorchRL's own ``DDPGLoss``.
+
+Decentralised actors (one MLP shared by all agents, two hidden layers of 64, the same
+``PolicyHead`` as CDC but fed the agent's own observation) and a centralised MLP critic over
+all agents' observations and actions. Discrete actions use the straight-through
+Gumbel-softmax, as in MADDPG. Optimisation, exploration and schedule are CDC's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torchrl.envs import EnvBase
+from torchrl.objectives import DDPGLoss
+
+from torchrl_cdc.algorithms.deterministic import (
+    DeterministicActorCriticConfig,
+    DeterministicActorCriticRecipe,
+)
+from torchrl_cdc.modules import MLPCentralCritic, PolicyHead
+
+
+@dataclass
+class MADDPGConfig(DeterministicActorCriticConfig):
+    hidden_sizes: tuple[int, ...] = (64, 64)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class MADDPGRecipe(DeterministicActorCriticRecipe):
+    name = "maddpg"
+
+    def __init__(
+        self, env: EnvBase, config: MADDPGConfig, device: torch.device | str = "cpu"
+    ) -> None:
+        config.validate()
+        device = torch.device(device)
+        observation_dim = env.observation_spec["agents", "observation"].shape[-1]
+        action_spec = env.full_action_spec["agents", "action"]
+        n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
+        actor = PolicyHead(
+            observation_dim, action_spec, config.hidden_sizes, in_key=("agents", "observation")
+        ).to(device)
+        critic = MLPCentralCritic(observation_dim, action_dim, n_agents, config.hidden_sizes)
+        loss = DDPGLoss(actor, critic.to(device), delay_actor=True, delay_value=True)
+        loss.set_keys(
+            state_action_value=("agents", "state_action_value"),
+            reward=("agents", "reward"),
+            done=("agents", "done"),
+            terminated=("agents", "terminated"),
+        )
+        super().__init__(actor, loss, action_spec, actor.is_discrete, config, device)
