@@ -10,10 +10,11 @@ that step over thousands of vectorised environments, so this module solves a bat
   work per problem, vectorised over the batch and run as ``N`` tensor layers;
 * ``"scipy"``: ``linear_sum_assignment`` per problem (any ``N``, a Python loop over the batch).
 
-``"auto"`` picks, on the CPU, brute force for ``N <= 4`` and scipy beyond: measured on a
-shared 2-core CPU with 1024 problems (torch 2.13, one thread), brute force takes 0.1-0.3 ms for
-``N <= 4`` against 1.3-1.5 ms for scipy, while scipy stays near 3 ms at ``N = 10`` where the
-subset DP takes about 30 ms (it does ``N * 2^(N-1)`` work per problem against scipy's ``N^3``).
+``"auto"`` picks, on the CPU, brute force for ``N <= 4``, the subset DP for ``N <= 6`` and
+scipy beyond. Measured by ``benchmarks/env_throughput.py`` on a shared 2-core CPU with 1024
+problems and one torch thread: 0.1-0.25 ms for brute force at ``N <= 4`` against 1.2-1.4 ms for
+scipy; 1.0-1.7 ms for the DP at ``N = 5, 6`` against 1.7-2.4 ms for scipy; at ``N = 10`` about
+3 ms for scipy against 45 ms for the DP, whose ``N * 2^(N-1)`` work outgrows scipy's ``N^3``.
 On other devices ``"auto"`` uses the subset DP up to ``N = 10`` so the step never leaves the
 device; that choice is not measured here. All methods are exact; with ties, or float32
 near-ties in the brute force and DP (which sum in float32), they may return a different optimal
@@ -33,6 +34,7 @@ from scipy.optimize import linear_sum_assignment
 AssignmentMethod = Literal["auto", "brute_force", "dp", "scipy"]
 
 BRUTE_FORCE_MAX_N = 4
+CPU_DP_MAX_N = 6
 DEVICE_DP_MAX_N = 10
 
 
@@ -68,7 +70,7 @@ def min_cost_assignment(cost: torch.Tensor, method: AssignmentMethod = "auto") -
 def _auto_method(n: int, device: torch.device) -> AssignmentMethod:
     if n <= BRUTE_FORCE_MAX_N:
         return "brute_force"
-    if device.type != "cpu" and n <= DEVICE_DP_MAX_N:
+    if n <= (CPU_DP_MAX_N if device.type == "cpu" else DEVICE_DP_MAX_N):
         return "dp"
     return "scipy"
 
