@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule, Recipe
 from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
+from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
 from torchrl_cdc.algorithms.maddpg import MADDPGConfig, MADDPGRecipe
 
 
@@ -18,6 +19,7 @@ class AlgorithmSpec:
 ALGORITHMS: dict[str, AlgorithmSpec] = {
     "cdc": AlgorithmSpec(CDCConfig, CDCRecipe),
     "maddpg": AlgorithmSpec(MADDPGConfig, MADDPGRecipe),
+    "ippo": AlgorithmSpec(IPPOConfig, IPPORecipe),
 }
 
 __all__ = [
@@ -25,6 +27,8 @@ __all__ = [
     "AlgorithmSpec",
     "CDCConfig",
     "CDCRecipe",
+    "IPPOConfig",
+    "IPPORecipe",
     "MADDPGConfig",
     "MADDPGRecipe",
     "OffPolicyRecipe",

@@ -175,11 +175,12 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
 
 def _new_trainer(args: argparse.Namespace, algorithms: list[str], command: str) -> Trainer:
     algorithm = getattr(args, "algorithm", None) or algorithms[0]
-    values = dict(PRESETS.get(args.preset, {})) if args.preset else {}
+    spec = ALGORITHMS[algorithm]
+    values = dict(getattr(spec.recipe_cls, "train_defaults", {}))
+    values.update(PRESETS.get(args.preset, {}) if args.preset else {})
     values.update({k: v for k, v in vars(args).items() if v is not None})
     if args.actions is not None:
         values["continuous_actions"] = args.actions == "continuous"
-    spec = ALGORITHMS[algorithm]
     train_config = _apply(TrainConfig, values, TrainConfig())
     train_config.scenario_kwargs = dict(args.scenario_kwarg)
     algo_config = _apply(spec.config_cls, values, spec.config_cls())

@@ -18,6 +18,7 @@ budget. Episodes in flight when the run was killed are not restored: the envs re
 from __future__ import annotations
 
 import json
+import logging
 import math
 import subprocess
 import time
@@ -45,6 +46,8 @@ from torchrl_cdc.training.loggers import CurveWriter, make_logger
 from torchrl_cdc.training.plotting import plot_learning_curve
 
 RecipeFactory = Callable[[EnvBase], Recipe]
+# TorchRL logs every storage initialisation at INFO, which floods the progress bar.
+logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 
 def code_version() -> dict[str, Any]:

@@ -1,0 +1,181 @@
+"""IPPO baseline (de Witt et al., 2020) from TorchRL's own ``IPPOLoss`` with GAE.
+
+Each agent's policy and value function see only its own observation; parameters are shared by
+the agents (MLPs with two hidden layers of 64, TorchRL's ``MultiAgentMLP``). Continuous actions
+use a ``TanhNormal`` bounded to the action spec, discrete ones a one-hot categorical. The
+collected batch is reused for ``epochs`` passes of minibatches, as in TorchRL's multi-agent
+PPO example.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import SamplerWithoutReplacement
+from torchrl.envs import EnvBase
+from torchrl.modules import MultiAgentMLP, OneHotCategorical, ProbabilisticActor, TanhNormal
+from torchrl.objectives import ValueEstimators
+from torchrl.objectives.multiagent import IPPOLoss
+
+from torchrl_cdc.algorithms.base import Recipe, broadcast_group_flags
+
+KEYS = {
+    "observation": ("agents", "observation"),
+    "action": ("agents", "action"),
+    "log_prob": ("agents", "action_log_prob"),
+    "value": ("agents", "state_value"),
+}
+
+
+@dataclass
+class IPPOConfig:
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    lr: float = 3e-4
+    gamma: float = 0.95
+    lmbda: float = 0.9
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 1e-4
+    epochs: int = 10
+    minibatch_size: int = 400
+    max_grad_norm: float = 1.0
+
+    def validate(self) -> None:
+        if self.epochs <= 0 or self.minibatch_size <= 0:
+            raise ValueError("epochs and minibatch_size must be positive")
+        if self.lr <= 0 or not 0 <= self.gamma <= 1 or not 0 <= self.lmbda <= 1:
+            raise ValueError("need lr > 0 and gamma, lmbda in [0, 1]")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class IPPORecipe(Recipe):
+    name = "ippo"
+    # PPO wants longer rollouts than the off-policy schedule: 100 envs x 60 steps per batch.
+    train_defaults = {"steps_per_batch": 60}
+
+    def __init__(
+        self, env: EnvBase, config: IPPOConfig, device: torch.device | str = "cpu"
+    ) -> None:
+        config.validate()
+        self.config = config
+        self.device = torch.device(device)
+        observation_dim = env.observation_spec[KEYS["observation"]].shape[-1]
+        action_spec = env.full_action_spec[KEYS["action"]]
+        n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
+        discrete = type(action_spec).__name__ == "OneHot"
+        if not discrete and type(action_spec).__name__ not in ("Bounded", "BoundedContinuous"):
+            raise ValueError(f"IPPO supports Bounded or OneHot action specs, got {action_spec}")
+
+        def mlp(outputs: int) -> MultiAgentMLP:
+            return MultiAgentMLP(
+                n_agent_inputs=observation_dim,
+                n_agent_outputs=outputs,
+                n_agents=n_agents,
+                centralized=False,
+                share_params=True,
+                num_cells=list(config.hidden_sizes),
+                device=self.device,
+            )
+
+        if discrete:
+            backbone = TensorDictModule(
+                mlp(action_dim), in_keys=[KEYS["observation"]], out_keys=[("agents", "logits")]
+            )
+            self.policy = ProbabilisticActor(
+                backbone,
+                in_keys={"logits": ("agents", "logits")},
+                out_keys=[KEYS["action"]],
+                distribution_class=OneHotCategorical,
+                return_log_prob=True,
+            )
+        else:
+            low, high = action_spec.space.low, action_spec.space.high
+            while low.ndim > 1:
+                low, high = low[0], high[0]
+            backbone = TensorDictModule(
+                torch.nn.Sequential(mlp(2 * action_dim), NormalParamExtractor()),
+                in_keys=[KEYS["observation"]],
+                out_keys=[("agents", "loc"), ("agents", "scale")],
+            )
+            self.policy = ProbabilisticActor(
+                backbone,
+                in_keys=[("agents", "loc"), ("agents", "scale")],
+                out_keys=[KEYS["action"]],
+                distribution_class=TanhNormal,
+                distribution_kwargs={"low": low.to(self.device), "high": high.to(self.device)},
+                return_log_prob=True,
+            )
+        self.collector_policy = self.policy
+        critic = TensorDictModule(mlp(1), in_keys=[KEYS["observation"]], out_keys=[KEYS["value"]])
+        self.loss_module = IPPOLoss(
+            self.policy,
+            critic,
+            clip_epsilon=config.clip_epsilon,
+            entropy_coeff=config.entropy_coeff,
+            normalize_advantage=False,
+        )
+        self.loss_module.set_keys(
+            reward=("agents", "reward"),
+            action=KEYS["action"],
+            sample_log_prob=KEYS["log_prob"],
+            value=KEYS["value"],
+            done=("agents", "done"),
+            terminated=("agents", "terminated"),
+        )
+        self.loss_module.make_value_estimator(
+            ValueEstimators.GAE, gamma=config.gamma, lmbda=config.lmbda
+        )
+        self.optimizer = torch.optim.Adam(self.loss_module.parameters(), lr=config.lr)
+        self.frames_seen = 0
+        self.updates_done = 0
+
+    def learn(self, batch: TensorDictBase) -> dict[str, float]:
+        batch = broadcast_group_flags(batch.to(self.device))
+        with torch.no_grad():
+            self.loss_module.value_estimator(
+                batch,
+                params=self.loss_module.critic_network_params,
+                target_params=self.loss_module.target_critic_network_params,
+            )
+        flat = batch.reshape(-1)
+        self.frames_seen += flat.numel()
+        buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(flat.numel(), device=self.device),
+            sampler=SamplerWithoutReplacement(),
+            batch_size=min(self.config.minibatch_size, flat.numel()),
+        )
+        buffer.extend(flat)
+        info: dict[str, float] = {}
+        for _ in range(self.config.epochs):
+            for _ in range(max(flat.numel() // buffer.batch_size, 1)):
+                losses = self.loss_module(buffer.sample())
+                total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(
+                    self.loss_module.parameters(), self.config.max_grad_norm
+                )
+                self.optimizer.step()
+                self.updates_done += 1
+        for key in ("loss_objective", "loss_critic", "loss_entropy"):
+            info[key] = float(losses[key].detach())
+        return info
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "loss_module": self.loss_module.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "counters": {"frames_seen": self.frames_seen, "updates_done": self.updates_done},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.loss_module.load_state_dict(state["loss_module"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.frames_seen = int(state["counters"]["frames_seen"])
+        self.updates_done = int(state["counters"]["updates_done"])
