@@ -6,7 +6,10 @@ environments:
 
 * ``World(dt=0.1, drag=0.25)``, agents of mass 1 whose actions are multiplied by 5 (MPE's
   ``accel``/``sensitivity``); VMAS's default collision force (100) and contact margin (1e-3)
-  equal MPE's ``contact_force`` and ``contact_margin``.
+  equal MPE's ``contact_force`` and ``contact_margin``, and VMAS integrates like the original
+  MPE (velocity first, then position), so trajectories match it to float32 rounding (tested).
+  mpe2, PettingZoo's current MPE, moves the position with the old velocity first; its
+  trajectories differ slightly from both.
 * Continuous actions: a 2-D force in ``[-1, 1]^2`` (times 5). Discrete actions: the particle
   environment's 5 choices, in MPE's order ``0`` no-op, ``1`` -x, ``2`` +x, ``3`` -y, ``4`` +y
   (VMAS's own discrete mode has 9 choices, so :class:`FiveWayDiscreteDynamics` supplies MPE's).
@@ -65,8 +68,14 @@ class FiveWayDiscreteDynamics(Dynamics):
         action = self.agent.action
         scale = action.u_range_tensor[0] * action.u_multiplier_tensor[0]
         level = torch.round(2 * action.u[:, 0] / scale).long().clamp(-2, 2) + 2
-        table = torch.tensor(self._force_by_level, device=action.u.device, dtype=torch.float32)
-        self.agent.state.force = table[level] * scale
+        self.agent.state.force = self._table(action.u.device)[level] * scale
+
+    def _table(self, device: torch.device) -> torch.Tensor:
+        table = getattr(self, "_table_cache", None)
+        if table is None or table.device != device:
+            table = torch.tensor(self._force_by_level, device=device, dtype=torch.float32)
+            self._table_cache = table
+        return table
 
 
 class SwarmScenario(BaseScenario):
