@@ -7,6 +7,7 @@ import pytest
 import torch
 from scipy.optimize import linear_sum_assignment
 from tensordict import TensorDict
+from torchrl.data import OneHot
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_cdc.envs import (
@@ -32,6 +33,8 @@ def obs_dim(name: str, n: int) -> int:
 def constant_action(env, value) -> TensorDict:
     """A tensordict asking every agent for ``value`` (a 2-D force or a discrete index)."""
     spec = env.full_action_spec["agents", "action"]
+    if isinstance(value, int):
+        value = torch.nn.functional.one_hot(torch.tensor(value), spec.shape[-1])
     action = torch.as_tensor(value, dtype=spec.dtype).expand(spec.shape).clone()
     return TensorDict({("agents", "action"): action}, batch_size=env.batch_size)
 
@@ -46,7 +49,7 @@ def test_specs(name: str, continuous: bool) -> None:
         assert action.shape == (N_ENVS, 4, 2)
         assert torch.all(action.space.low == -1) and torch.all(action.space.high == 1)
     else:
-        assert action.shape == (N_ENVS, 4) and action.space.n == 5
+        assert isinstance(action, OneHot) and action.shape == (N_ENVS, 4, 5)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)

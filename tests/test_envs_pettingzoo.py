@@ -32,8 +32,7 @@ def test_pettingzoo_env_has_the_vmas_layout(continuous: bool) -> None:
     td = env.reset()
     assert td["agents", "observation"].shape == (n_envs, n, 6 * n)
     assert td["done"].shape == (n_envs, 1)
-    action_shape = (n_envs, n, 5) if continuous else (n_envs, n)
-    assert env.full_action_spec["agents", "action"].shape == action_shape
+    assert env.full_action_spec["agents", "action"].shape == (n_envs, n, 5)  # 5-D or one-hot
     rollout = env.rollout(30, break_when_any_done=False)
     assert rollout["next", "agents", "reward"].shape == (n_envs, 30, n, 1)
     assert ("next", "agents", "episode_reward") in rollout.keys(include_nested=True)

@@ -4,7 +4,8 @@
 scenario classes of this package, with a ``RewardSum`` transform writing
 ``("agents", "episode_reward")``. Keys, for ``num_envs`` environments and ``N`` agents:
 ``("agents", "observation")`` ``[num_envs, N, obs_dim]``, ``("agents", "action")``
-(``[num_envs, N, 2]`` continuous or ``[num_envs, N]`` categorical over 5),
+(``[num_envs, N, 2]`` forces in ``[-1, 1]``, or ``[num_envs, N, 5]`` one-hot over MPE's 5
+discrete actions, the encoding Gumbel-Softmax policies emit),
 ``("agents", "reward")`` ``[num_envs, N, 1]`` (the team reward, equal for all agents),
 ``("agents", "info", ...)`` ``[num_envs, N, ...]`` and root ``"done"``/``"terminated"``
 ``[num_envs, 1]``. The name ``"simple_spread_v3"`` builds the PettingZoo (mpe2) counterpart of
@@ -53,7 +54,8 @@ def make_env(
         num_envs: number of vectorised environments (the env's batch size).
         seed: seed of the environment's random stream.
         device: torch device of the simulation.
-        continuous_actions: 2-D force actions if ``True``, else MPE's 5 discrete actions.
+        continuous_actions: 2-D force actions if ``True``, else MPE's 5 discrete actions
+            (no-op, -x, +x, -y, +y), one-hot encoded.
         max_steps: episode length; ``None`` uses the paper's (25 for navigation, 50 otherwise).
         **scenario_kwargs: task options, see each scenario's docstring (e.g. ``collisions``,
             ``terminate_on_success``, ``catch_radius``).
@@ -88,6 +90,7 @@ def make_env(
         num_envs=num_envs,
         device=device,
         continuous_actions=continuous_actions,
+        categorical_actions=False,
         max_steps=scenario_class.horizon if max_steps is None else max_steps,
         seed=seed,
         n_agents=n_agents,

@@ -13,7 +13,7 @@ inverting the particle dynamics ``v' = (1 - drag) v + (5 u / m) dt``:
 * pack: every agent heads for the landmark (members are blind in their observations, not here).
 
 Continuous actions get the force direction (scaled into ``[-1, 1]^2``); discrete actions the
-closest of MPE's 5 choices; mpe2's 5-D continuous actions the positive and negative parts. The
+closest of MPE's 5 choices (one-hot or categorical, following the action spec); mpe2's 5-D continuous actions the positive and negative parts. The
 PettingZoo ``simple_spread_v3`` env is handled from its observations, which contain all
 landmark and agent positions.
 """
@@ -95,12 +95,12 @@ class ScriptedOracle:
 
     def _encode(self, force: torch.Tensor) -> torch.Tensor:
         spec = self.action_spec
-        if isinstance(spec, OneHot):
-            raise ValueError("one-hot actions are not supported; use categorical actions")
-        if isinstance(spec, Categorical):
+        if isinstance(spec, (OneHot, Categorical)):
             choices = torch.tensor(MPE_DISCRETE_FORCES, device=force.device)
-            distance = torch.linalg.vector_norm(force.unsqueeze(-2) - choices, dim=-1)
-            return distance.argmin(-1).to(spec.dtype)
+            closest = torch.linalg.vector_norm(force.unsqueeze(-2) - choices, dim=-1).argmin(-1)
+            if isinstance(spec, OneHot):
+                return torch.nn.functional.one_hot(closest, len(choices)).to(spec.dtype)
+            return closest.to(spec.dtype)
         if spec.shape[-1] == 2:
             return force.to(spec.dtype)
         if spec.shape[-1] == 5:  # mpe2: (no-op, -x, +x, -y, +y) intensities in [0, 1]

@@ -15,7 +15,7 @@ Differences from the VMAS tasks, kept because they are mpe2's definition: mpe2 u
 before velocities (the original MPE, and our VMAS tasks, after), so trajectories differ slightly;
 continuous actions are
 mpe2's 5-D ``Box(0, 1)`` (no-op, -x, +x, -y, +y intensities) instead of a 2-D force (discrete
-actions are the same 5 choices); the reward is mpe2's, ``(1 - local_ratio) * global +
+actions are the same 5 choices, one-hot encoded as on the VMAS tasks); the reward is mpe2's, ``(1 - local_ratio) * global +
 local_ratio * own collisions`` (mpe2's default ``local_ratio=0.5``, so agents' rewards differ
 when they collide; pass ``local_ratio=0.0`` for a shared reward without the collision term).
 :func:`torchrl_cdc.envs.evaluate` treats the env as Navigation Control and computes its metrics
@@ -71,7 +71,8 @@ def make_pettingzoo_env(
         seed: seed of environment ``i`` is ``seed + i`` (``None``: unseeded).
         num_envs: batch size; the environments run one after the other.
         device: device of the output tensors.
-        continuous_actions: mpe2's 5-D continuous actions if ``True``, else its 5 discrete ones.
+        continuous_actions: mpe2's 5-D continuous actions if ``True``, else its 5 discrete ones
+            (one-hot).
         max_steps: episode length (mpe2's ``max_cycles``); ``None`` means 25.
         **scenario_kwargs: ``local_ratio`` (default 0.5) and ``terminate_on_success``
             (default ``False``), passed to mpe2.
@@ -154,5 +155,5 @@ def _make_wrapper(
         group_map={"agents": [f"agent_{i}" for i in range(n_agents)]},
         seed=seed,
         device=device,
-        categorical_actions=True,
+        categorical_actions=False,
     )
