@@ -1,0 +1,179 @@
+"""Run a grid of algorithms x scenarios x team sizes x seeds at a fixed frame budget.
+
+Resumable and splittable: a run already recorded in ``benchmarks/results/runs.jsonl`` is
+skipped, so the grid can be finished over several sittings, or split with ``--algorithms``,
+``--scenarios``, ``--n-agents`` and ``--seeds``. Each finished run appends one record (variant,
+algorithm, scenario, team size, seed, frames, wall time, code version, the final paper metrics
+and the exact command) and copies its ``eval.json``, ``curves.csv`` and ``learning_curve.png``
+to ``benchmarks/results/runs/<run name>/``. The paper's protocol: 3 seeds; basic sizes at 2.5M
+frames, scalable sizes at 1.5M.
+
+    python benchmarks/compare.py --algorithms cdc maddpg ippo --scenarios formation --n-agents 4
+    python benchmarks/compare.py --algorithms cdc-softmax cdc-mean cdc-knn cdc-mlp-critic
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+RECORDS = RESULTS / "runs.jsonl"
+
+# variant name -> (entry point, flags)
+VARIANTS: dict[str, tuple[str, list[str]]] = {
+    "cdc": ("train_cdc.py", []),
+    "maddpg": ("train_baseline.py", ["--algorithm", "maddpg"]),
+    "ippo": ("train_baseline.py", ["--algorithm", "ippo"]),
+    "cdc-softmax": ("train_cdc.py", ["--weighting", "softmax"]),
+    "cdc-mean": ("train_cdc.py", ["--weighting", "mean"]),
+    "cdc-knn": ("train_cdc.py", ["--weighting", "knn"]),
+    "cdc-self": ("train_cdc.py", ["--weighting", "self"]),
+    "cdc-mlp-critic": ("train_cdc.py", ["--critic", "mlp"]),
+    **{
+        f"cdc-delta{delta}": ("train_cdc.py", ["--delta", str(delta)])
+        for delta in (0.01, 0.025, 0.075, 0.1)
+    },
+}
+BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
+SCALABLE_SIZE = {"navigation": 10, "formation": 10, "line": 10, "pack": 8}
+
+
+def default_frames(scenario: str, n_agents: int) -> int:
+    return 2_500_000 if n_agents <= BASIC_SIZE[scenario] else 1_500_000
+
+
+def run_name(variant: str, scenario: str, n_agents: int, seed: int) -> str:
+    return f"{variant}_{scenario}_N{n_agents}_s{seed}"
+
+
+def recorded() -> set[str]:
+    if not RECORDS.exists():
+        return set()
+    return {json.loads(line)["run"] for line in RECORDS.read_text().splitlines() if line.strip()}
+
+
+def run_one(
+    variant: str,
+    scenario: str,
+    n_agents: int,
+    seed: int,
+    frames: int,
+    runs_dir: Path,
+    extra: list[str],
+) -> dict:
+    script, flags = VARIANTS[variant]
+    name = run_name(variant, scenario, n_agents, seed)
+    out = runs_dir / name
+    command = [
+        sys.executable,
+        str(ROOT / "examples" / script),
+        *flags,
+        "--scenario",
+        scenario,
+        "--n-agents",
+        str(n_agents),
+        "--seed",
+        str(seed),
+        "--frames",
+        str(frames),
+        "--no-progress-bar",
+        *extra,
+    ]
+    if (out / "checkpoints" / "last.pt").exists() and not (out / "eval.json").exists():
+        command = [sys.executable, str(ROOT / "examples" / script), "--resume", str(out)]
+    else:
+        command += ["--out", str(out)]
+    start = time.time()
+    if not (out / "eval.json").exists():
+        subprocess.run(command, check=True, cwd=ROOT)
+    report = json.loads((out / "eval.json").read_text())
+    saved = RESULTS / "runs" / name
+    saved.mkdir(parents=True, exist_ok=True)
+    for artefact in ("eval.json", "curves.csv", "learning_curve.png", "config.json"):
+        if (out / artefact).exists():
+            shutil.copy2(out / artefact, saved / artefact)
+    return {
+        "run": name,
+        "variant": variant,
+        "algorithm": report["algorithm"],
+        "scenario": scenario,
+        "n_agents": n_agents,
+        "seed": seed,
+        "frames": report["frames"],
+        "wall_seconds": round(time.time() - start, 1),
+        "train_seconds": report["train_seconds"],
+        "frames_per_second": report["frames_per_second"],
+        "code_version": report["code_version"],
+        "metrics": report["metrics"],
+        "primary_metric": report["primary_metric"],
+        "command": shlex.join(
+            [
+                "python",
+                *[
+                    str(Path(c).relative_to(ROOT)) if c.startswith(str(ROOT)) else c
+                    for c in command[1:]
+                ],
+            ]
+        ),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--algorithms", nargs="+", default=["cdc", "maddpg", "ippo"], choices=sorted(VARIANTS)
+    )
+    parser.add_argument(
+        "--scenarios", nargs="+", default=list(BASIC_SIZE), choices=list(BASIC_SIZE)
+    )
+    parser.add_argument(
+        "--n-agents",
+        nargs="+",
+        type=int,
+        default=None,
+        help="team sizes (default: each scenario's basic size)",
+    )
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--frames", type=int, default=None, help="override the protocol's budget")
+    parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs" / "compare")
+    parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
+    parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
+    args = parser.parse_args()
+    extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    done = recorded()
+    pending = []
+    for scenario in args.scenarios:
+        sizes = args.n_agents or [BASIC_SIZE[scenario]]
+        for n_agents in sizes:
+            for variant in args.algorithms:
+                for seed in args.seeds:
+                    if run_name(variant, scenario, n_agents, seed) not in done:
+                        pending.append((variant, scenario, n_agents, seed))
+    print(f"{len(pending)} pending runs")
+    for variant, scenario, n_agents, seed in pending:
+        print(" ", run_name(variant, scenario, n_agents, seed))
+    if args.dry_run:
+        return
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    for variant, scenario, n_agents, seed in pending:
+        frames = args.frames or default_frames(scenario, n_agents)
+        record = run_one(variant, scenario, n_agents, seed, frames, args.runs_dir, extra)
+        with RECORDS.open("a") as handle:
+            handle.write(json.dumps(record) + "\n")
+        print(
+            f"{record['run']}: {record['primary_metric']} = {record['metrics'][record['primary_metric']]}"
+        )
+
+
+if __name__ == "__main__":
+    main()

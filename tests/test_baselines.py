@@ -1,0 +1,55 @@
+"""Baselines (MADDPG, IPPO) and CDC's ablation switches run through the same trainer."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from torchrl_cdc.training import cli
+
+
+@pytest.mark.parametrize("algorithm", ["maddpg", "ippo"])
+@pytest.mark.parametrize("actions", ["continuous", "discrete"])
+def test_baseline_tiny_run(tmp_path, algorithm, actions):
+    out = tmp_path / f"{algorithm}_{actions}"
+    extra = ["--steps-per-batch", "30"] if algorithm == "ippo" else []
+    report = cli.main(
+        ["maddpg", "ippo"],
+        "test",
+        [
+            "--algorithm",
+            algorithm,
+            "--preset",
+            "tiny",
+            "--out",
+            str(out),
+            "--actions",
+            actions,
+            *extra,
+        ],
+    )
+    assert report["algorithm"] == algorithm
+    saved = json.loads((out / "eval.json").read_text())
+    assert saved["metrics"]["reward"]["mean"] < 0
+    assert (out / "checkpoints" / "best.pt").is_file()
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [
+        ["--weighting", "softmax"],
+        ["--weighting", "mean"],
+        ["--weighting", "knn"],
+        ["--weighting", "heat_fixed", "--fixed-time", "2.0"],
+        ["--critic", "mlp"],
+        ["--delta", "0.01"],
+    ],
+)
+def test_cdc_ablation_switches(tmp_path, flags):
+    out = tmp_path / "ablation"
+    cli.main(["cdc"], "test", ["--preset", "tiny", "--out", str(out), "--frames", "1500", *flags])
+    config = json.loads((out / "config.json").read_text())["algorithm_config"]
+    name = flags[0].lstrip("-").replace("-", "_")
+    expected = type(config[name])(flags[1])
+    assert config[name] == expected
