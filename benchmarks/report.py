@@ -122,7 +122,7 @@ def main() -> None:
         if plot:
             lines += ["", f"![learning curves]({plot})"]
         lines += ["", "<details><summary>Commands</summary>", ""]
-        for variant, runs in sorted(by_variant.items()):
+        for _variant, runs in sorted(by_variant.items()):
             for run in sorted(runs, key=lambda r: r["seed"]):
                 commit = run["code_version"]["commit"][:10]
                 lines.append(f"- `{run['command']}` (commit {commit})")
