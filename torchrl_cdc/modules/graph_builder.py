@@ -79,6 +79,14 @@ class PairwiseGraph(nn.Module):
             self._index_cache[key] = (rows, cols, position, off_diagonal)
         return self._index_cache[key]
 
+    @staticmethod
+    def _strength_source(
+        rows: torch.Tensor, cols: torch.Tensor, off_diagonal: torch.Tensor
+    ) -> torch.Tensor:
+        source = torch.full_like(rows, off_diagonal.numel())
+        source[off_diagonal] = torch.arange(off_diagonal.numel(), device=rows.device)
+        return source
+
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if observation.shape[-1] != self.observation_dim:
             raise ValueError(
@@ -89,18 +97,27 @@ class PairwiseGraph(nn.Module):
         rows, cols, position, off_diagonal = self._pair_indices(n_agents, observation.device)
         as_receiver = self.receiver_layer(observation)
         as_sender = self.sender_layer(observation)
+        # index_select, not advanced indexing: its backward (index_add) is several times faster.
         pooled = self.first_activation(
-            as_receiver[..., rows, :] + as_sender[..., cols, :]
-        ) + self.first_activation(as_receiver[..., cols, :] + as_sender[..., rows, :])
+            as_receiver.index_select(-2, rows) + as_sender.index_select(-2, cols)
+        ) + self.first_activation(
+            as_receiver.index_select(-2, cols) + as_sender.index_select(-2, rows)
+        )
         pair_messages = self.message_net(pooled)
-        messages = pair_messages[..., position.reshape(-1), :].unflatten(-2, (n_agents, n_agents))
+        flat_position = position.reshape(-1)
+        messages = pair_messages.index_select(-2, flat_position).unflatten(-2, (n_agents, n_agents))
         if self.self_loops:
             pair_strength = torch.sigmoid(self.strength_net(pair_messages)).squeeze(-1)
         else:
-            off_strength = torch.sigmoid(self.strength_net(pair_messages[..., off_diagonal, :]))
-            pair_strength = off_strength.new_zeros(*off_strength.shape[:-2], rows.numel())
-            pair_strength = pair_strength.index_copy(-1, off_diagonal, off_strength.squeeze(-1))
-        strength = pair_strength[..., position.reshape(-1)].unflatten(-1, (n_agents, n_agents))
+            off_strength = torch.sigmoid(
+                self.strength_net(pair_messages.index_select(-2, off_diagonal))
+            ).squeeze(-1)
+            # A zero column appended at the end stands for every diagonal pair.
+            padded = torch.cat(
+                [off_strength, off_strength.new_zeros(*off_strength.shape[:-1], 1)], -1
+            )
+            pair_strength = padded.index_select(-1, self._strength_source(rows, cols, off_diagonal))
+        strength = pair_strength.index_select(-1, flat_position).unflatten(-1, (n_agents, n_agents))
         return messages, strength
 
 
