@@ -81,9 +81,11 @@ _SERIES_TERMS = 4
 # |H(p_k)_uv| at or below this counts as zero in the search (see the module docstring).
 _HEAT_FLOOR = 1e-12
 
-# Grid times examined per step of the p_hat search. Most entries stabilise within the first
-# chunk (diagonal entries at p_0, neighbours around p = 1), so the full grid is rarely built.
+# Grid times examined by the first step of the p_hat search (then doubling). Most entries
+# stabilise within it (diagonal entries at p_0, neighbours around p = 1), so the full grid is
+# rarely built.
 _FIRST_CHUNK = 24
+_FIRST_CHUNK_DIAGONAL = 2
 # Graphs are processed in blocks of about this many float64 work elements (1 MiB), which keeps
 # the element-wise work in cache: about 2x faster than whole-batch tensors at batch 1024.
 _BLOCK_ELEMENTS = 2**17
@@ -158,16 +160,22 @@ def _normalized_laplacian(s: Tensor) -> Tensor:
 def _components(s: Tensor) -> Tensor:
     """(..., N, N) bool: u and v are in the same connected component of the graph ``s > 0``."""
     n = s.shape[-1]
+    edges = s > 0
+    if bool(edges.all()):
+        return edges
     eye = torch.eye(n, dtype=torch.bool, device=s.device)
-    reach = ((s > 0) | eye).to(torch.float32)
+    reach = (edges | eye).to(torch.float32)
     for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):
         reach = (reach @ reach).clamp_max(1.0)
     return reach > 0
 
 
 def _pair_indices(n: int, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
-    """Upper-triangle pairs (u <= v) and, for every (u, v), the id of its pair."""
-    rows, cols = torch.triu_indices(n, n, device=device)
+    """Pairs u <= v, the N diagonal ones first, and for every (u, v) the id of its pair."""
+    diagonal = torch.arange(n, device=device)
+    upper = torch.triu_indices(n, n, offset=1, device=device)
+    rows = torch.cat([diagonal, upper[0]])
+    cols = torch.cat([diagonal, upper[1]])
     pair_id = torch.empty(n, n, dtype=torch.long, device=device)
     ids = torch.arange(rows.numel(), device=device)
     pair_id[rows, cols] = ids
@@ -182,20 +190,22 @@ def _heat_at(evals: Tensor, evecs: Tensor, times: Tensor) -> Tensor:
 
 
 class _HeatAtTimes(torch.autograd.Function):
-    """Identity on ``heat = [expm(-T_uv L)]_uv`` with the gradient with respect to ``L``.
+    """Identity on ``heat = [expm(-T_uv L(s))]_uv`` with the gradient with respect to ``s``.
 
-    ``evals``, ``evecs`` must be ``torch.linalg.eigh(L)`` and ``heat`` the value at the per-entry
-    times ``T`` (constant); they are computed outside so that the search for ``p_hat`` and the
-    evaluation share one decomposition. The gradient is the Daleckii-Krein gradient of the matrix
-    function at ``L``, exact for symmetric perturbations of ``L`` (the only ones a symmetric ``S``
-    produces), and finite at repeated eigenvalues. Double backward is not supported.
+    ``s`` is the prepared (symmetric, float64) strength matrix, ``evals``, ``evecs`` are
+    ``torch.linalg.eigh(L(s))`` and ``heat`` is the value at the per-entry times ``T``
+    (constant); they are computed outside so that the search for ``p_hat`` and the evaluation
+    share one decomposition. The gradient with respect to ``L`` is the Daleckii-Krein gradient of
+    the matrix function, exact for symmetric perturbations of ``L`` (the only ones a symmetric
+    ``s`` produces) and finite at repeated eigenvalues; it is then taken through
+    ``L = I - D^{-1/2} s D^{-1/2}`` in closed form. Double backward is not supported.
     """
 
     @staticmethod
     def forward(
-        ctx, laplacian: Tensor, evals: Tensor, evecs: Tensor, times: Tensor, heat: Tensor
+        ctx, strength: Tensor, evals: Tensor, evecs: Tensor, times: Tensor, heat: Tensor
     ) -> Tensor:
-        ctx.save_for_backward(evals, evecs, times)
+        ctx.save_for_backward(strength, evals, evecs, times)
         return heat.clone()
 
     @staticmethod
@@ -206,8 +216,22 @@ class _HeatAtTimes(torch.autograd.Function):
             raise RuntimeError(
                 "the heat kernel does not support double backward (create_graph=True)"
             )
-        evals, evecs, times = ctx.saved_tensors
-        return _laplacian_grad(evals, evecs, times, grad_heat), None, None, None, None
+        strength, evals, evecs, times = ctx.saved_tensors
+        grad_laplacian = _laplacian_grad(evals, evecs, times, grad_heat)
+        return _strength_grad(strength, grad_laplacian), None, None, None, None
+
+
+def _strength_grad(s: Tensor, grad_laplacian: Tensor) -> Tensor:
+    """Gradient with respect to ``s`` through ``L = I - A``, ``A_uv = r_u s_uv r_v``, ``r = d^-1/2``.
+
+    With ``dr_u = -r_u^3 dd_u / 2`` and a symmetric ``G = dF/dL``:
+    ``dF/ds_ab = -G_ab r_a r_b + r_a^2 sum_v G_av A_av``. Isolated nodes (r = 0) get 0.
+    """
+    degree = s.sum(-1)
+    inv_sqrt = torch.where(degree > 0, degree.clamp_min(1e-300).rsqrt(), torch.zeros_like(degree))
+    outer = inv_sqrt.unsqueeze(-1) * inv_sqrt.unsqueeze(-2)
+    scaled = grad_laplacian * outer
+    return (inv_sqrt.square() * (scaled * s).sum(-1)).unsqueeze(-1) - scaled
 
 
 def _laplacian_grad(evals: Tensor, evecs: Tensor, times: Tensor, grad_heat: Tensor) -> Tensor:
@@ -233,13 +257,13 @@ def _laplacian_grad_block(evals: Tensor, evecs: Tensor, times: Tensor, grad_heat
     """
     grad = 0.5 * (grad_heat + grad_heat.mT)
     neg_t = -times
-    # phi[b, i, u, v] = exp(-T_uv l_i); (u, v) innermost keeps the element-wise work vectorised.
+    # (u, v) innermost keeps the element-wise work vectorised.
     phi = torch.exp(evals[:, :, None, None] * neg_t.unsqueeze(1))
-    rows = evecs.mT.unsqueeze(-2)  # rows[b, i, 0, u] = U_ui
+    phi *= evecs.mT.unsqueeze(-1)  # now phi[b, i, u, v] = U_ui exp(-T_uv l_i)
 
     def reduce_u(weight: Tensor) -> Tensor:
         """``Q[b, i, v] = sum_u U_ui weight_uv exp(-T_uv l_i)``."""
-        return (rows @ (weight.unsqueeze(1) * phi)).squeeze(-2)
+        return (weight.unsqueeze(1) * phi).sum(-2)
 
     x0 = reduce_u(grad) @ evecs
     gap = evals.unsqueeze(-2) - evals.unsqueeze(-1)  # gap[i, j] = l_j - l_i
@@ -254,12 +278,12 @@ def _laplacian_grad_block(evals: Tensor, evecs: Tensor, times: Tensor, grad_heat
     graphs = off_close.flatten(1).any(1).nonzero().squeeze(1)
     if graphs.numel() > 0:
         # Near-equal eigenvalues off the diagonal, e.g. any uniform graph: only on those graphs.
-        sub_phi, sub_rows, sub_evecs = phi[graphs], rows[graphs], evecs[graphs]
+        sub_phi, sub_evecs = phi[graphs], evecs[graphs]
         sub_weighted, sub_neg_t, sub_gap = weighted[graphs], neg_t[graphs], gap[graphs]
         series = torch.zeros_like(sub_gap)
         gap_power = torch.ones_like(sub_gap)
         for term in range(_SERIES_TERMS):
-            q = (sub_rows @ (sub_weighted.unsqueeze(1) * sub_phi)).squeeze(-2)
+            q = (sub_weighted.unsqueeze(1) * sub_phi).sum(-2)
             series = series + gap_power * (q @ sub_evecs) / math.factorial(term + 1)
             gap_power = gap_power * sub_gap
             sub_weighted = sub_weighted * sub_neg_t
@@ -284,21 +308,31 @@ def _stable_search(
     resolved = resolved.reshape(-1, n, n)[:, rows, cols]
     index = torch.full(resolved.shape, -1, dtype=torch.long, device=evals.device)
     value = torch.zeros(resolved.shape, dtype=evals.dtype, device=evals.device)
-    # Blocks of graphs keep the (graphs, pairs, times) work tensors in cache.
-    block_size = max(1, _BLOCK_ELEMENTS // (rows.numel() * (_FIRST_CHUNK + 1)))
-    for first in range(0, evals.shape[0], block_size):
-        block = slice(first, first + block_size)
-        _search_block(
-            evals[block],
-            evecs[block],
-            rows,
-            cols,
-            times,
-            delta,
-            resolved[block],
-            index[block],
-            value[block],
-        )
+    # Diagonal entries mostly stabilise at p_0 and off-diagonal ones near p = 1, so each group
+    # starts with a chunk of grid times that covers it. Blocks of graphs keep the (graphs, pairs,
+    # times) work tensors in cache.
+    for pairs, first_chunk in (
+        (slice(0, n), _FIRST_CHUNK_DIAGONAL),
+        (slice(n, None), _FIRST_CHUNK),
+    ):
+        num_pairs = rows[pairs].numel()
+        if num_pairs == 0:
+            continue
+        block_size = max(1, _BLOCK_ELEMENTS // (num_pairs * (first_chunk + 1)))
+        for first in range(0, evals.shape[0], block_size):
+            block = slice(first, first + block_size)
+            _search_block(
+                evals[block],
+                evecs[block],
+                rows[pairs],
+                cols[pairs],
+                times,
+                delta,
+                first_chunk,
+                resolved[block, pairs],
+                index[block, pairs],
+                value[block, pairs],
+            )
     index = index[:, pair_id].reshape(*batch_shape, n, n)
     value = value[:, pair_id].reshape(*batch_shape, n, n)
     return index, value
@@ -311,6 +345,7 @@ def _search_block(
     cols: Tensor,
     times: Tensor,
     delta: float,
+    first_chunk: int,
     found: Tensor,
     index: Tensor,
     value: Tensor,
@@ -319,12 +354,9 @@ def _search_block(
     # outer[b, pair, i] = U_ui U_vi, so that H(p)_pair = outer @ exp(-lambda p)
     outer = evecs[:, rows, :] * evecs[:, cols, :]
     found = found.clone()
-    delta_sq = delta * delta
-    floor_sq = _HEAT_FLOOR * _HEAT_FLOOR
     num_ratios = times.shape[0] - 1
-    start, chunk = 0, _FIRST_CHUNK
-    # The grid is walked in chunks of growing size, restricted to graphs with undecided entries:
-    # most entries stabilise in the first chunk (diagonal ones at p_0, neighbours near p = 1).
+    start, chunk = 0, first_chunk
+    # The grid is walked in chunks of growing size, restricted to graphs with undecided entries.
     while start < num_ratios:
         active = (~found).any(1).nonzero().squeeze(1)
         if active.numel() == 0:
@@ -335,18 +367,35 @@ def _search_block(
         decay = torch.exp(-evals[active].unsqueeze(-1) * times[start : stop + 1])  # (A, N, C+1)
         heat = outer[active] @ decay  # (A, pairs, C+1)
         current = heat[..., :-1]
-        step = heat[..., 1:] - current
-        # |step| / |current| < delta without a division; zero (and sub-floor) heat never qualifies.
-        current_sq = current * current
-        ok = (step * step < delta_sq * current_sq) & (current_sq > floor_sq)
-        first = ok.to(torch.uint8).argmax(-1, keepdim=True)
-        hit = ok.gather(-1, first).squeeze(-1)
+        # |H(p_k+1) - H(p_k)| < delta H(p_k) with H(p_k) above the floor, which is the ratio test
+        # since H >= 0 exactly: zero (and negative round-off) heat never qualifies.
+        ok = (heat[..., 1:] - current).abs_() < delta * current
+        ok &= current > _HEAT_FLOOR
+        first, hit = _first_true(ok)
         new = hit & ~found[active]
-        index[active] = torch.where(new, first.squeeze(-1) + start, index[active])
-        value[active] = torch.where(new, current.gather(-1, first).squeeze(-1), value[active])
+        index[active] = torch.where(new, first + start, index[active])
+        chosen = current.gather(-1, first.unsqueeze(-1)).squeeze(-1)
+        value[active] = torch.where(new, chosen, value[active])
         found[active] = found[active] | hit
         start = stop
         chunk *= 2
+
+
+def _first_true(ok: Tensor) -> tuple[Tensor, Tensor]:
+    """Index of the first True along the last dimension (0 where none) and whether there is one.
+
+    For up to 52 entries the row is read as the bits of an exact float64 integer and the lowest
+    set bit is isolated, about twice as fast as ``argmax`` over short rows.
+    """
+    size = ok.shape[-1]
+    if size > 52:
+        first = ok.view(torch.uint8).argmax(-1)
+        return first, ok.gather(-1, first.unsqueeze(-1)).squeeze(-1)
+    powers = 2.0 ** torch.arange(size, dtype=torch.float64, device=ok.device)
+    bits = (ok.to(torch.float64) @ powers).to(torch.int64)
+    lowest = (bits & -bits).to(torch.float64)
+    first = torch.log2(lowest.clamp_min(1.0)).to(torch.int64)
+    return first, bits != 0
 
 
 def _as_times(times: Tensor | None, device: torch.device) -> Tensor:
@@ -397,16 +446,15 @@ def stable_heat_kernel(
         raise ValueError(f"delta must be positive, got {delta}")
     grid = _as_times(times, strength.device)
     s = _prepare_strength(strength, mask)
-    laplacian = _normalized_laplacian(s)
     with torch.no_grad():
-        evals, evecs = torch.linalg.eigh(laplacian.detach())
+        evals, evecs = torch.linalg.eigh(_normalized_laplacian(s.detach()))
         separate = ~_components(s.detach())
         if mask is not None:
             separate = separate | ~(mask.unsqueeze(-1) & mask.unsqueeze(-2))
         index, value = _stable_search(evals, evecs, grid, float(delta), separate)
         selected = index >= 0
         p_hat = grid[index.clamp_min(0)]
-    heat = _HeatAtTimes.apply(laplacian, evals, evecs, p_hat, value)
+    heat = _HeatAtTimes.apply(s, evals, evecs, p_hat, value)
     heat = torch.where(selected, heat, torch.zeros_like(heat))
     return _zero_absent(heat, mask).to(strength.dtype)
 
@@ -425,15 +473,17 @@ def heat_kernel(strength: Tensor, p: float | Tensor, mask: Tensor | None = None)
     """
     _check_strength(strength, mask)
     s = _prepare_strength(strength, mask)
-    laplacian = _normalized_laplacian(s)
-    p_matrix = torch.as_tensor(p, dtype=torch.float64, device=strength.device).detach()
-    if bool((p_matrix < 0).any()):
+    p_tensor = torch.as_tensor(p, dtype=torch.float64, device=strength.device).detach()
+    if bool((p_tensor < 0).any()):
         raise ValueError("p must be non-negative")
-    p_matrix = torch.broadcast_to(p_matrix, laplacian.shape).contiguous()
+    p_matrix = torch.broadcast_to(p_tensor, s.shape).contiguous()
     with torch.no_grad():
-        evals, evecs = torch.linalg.eigh(laplacian.detach())
+        evals, evecs = torch.linalg.eigh(_normalized_laplacian(s.detach()))
         same = _components(s.detach())
-        value = _heat_at(evals, evecs, p_matrix)
-    heat = _HeatAtTimes.apply(laplacian, evals, evecs, p_matrix, value)
+        if p_tensor.dim() == 0:
+            value = (evecs * torch.exp(-p_tensor * evals).unsqueeze(-2)) @ evecs.mT
+        else:
+            value = _heat_at(evals, evecs, p_matrix)
+    heat = _HeatAtTimes.apply(s, evals, evecs, p_matrix, value)
     heat = torch.where(same, heat, torch.zeros_like(heat))
     return _zero_absent(heat, mask).to(strength.dtype)
