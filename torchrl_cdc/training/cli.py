@@ -170,7 +170,23 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
             trainer = _new_trainer(args, algorithms, command)
     except (ValueError, FileExistsError, FileNotFoundError) as error:
         parser.error(str(error))
-    return trainer.train()
+    report = trainer.train()
+    print(format_report(report, trainer.out_dir))
+    return report
+
+
+def format_report(report: dict[str, Any], out_dir: Path) -> str:
+    lines = [
+        f"{report['algorithm']} on {report['scenario']} (N={report['n_agents']}, seed "
+        f"{report['seed']}): {report['frames']:,} frames at {report['frames_per_second']:,.0f} "
+        f"frames/s",
+        f"final evaluation, {report['episodes']} greedy episodes of the best checkpoint "
+        f"(frame {report['best_checkpoint_frames']:,}):",
+    ]
+    for name, stats in report["metrics"].items():
+        lines.append(f"  {name:>20}: {stats['mean']:9.3f} ± {stats['std']:.3f}")
+    lines.append(f"outputs in {out_dir} (eval.json, curves.csv, learning_curve.png, checkpoints/)")
+    return "\n".join(lines)
 
 
 def _new_trainer(args: argparse.Namespace, algorithms: list[str], command: str) -> Trainer:
