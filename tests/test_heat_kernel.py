@@ -390,6 +390,10 @@ def test_invalid_inputs_raise() -> None:
         stable_heat_kernel(torch.rand(4))
     with pytest.raises(ValueError, match="floating"):
         stable_heat_kernel(torch.ones(3, 3, dtype=torch.long))
+    with pytest.raises(ValueError, match="at least one agent"):
+        stable_heat_kernel(torch.ones(2, 0, 0))
+    # An empty batch is fine.
+    assert stable_heat_kernel(torch.ones(0, 3, 3)).shape == (0, 3, 3)
     with pytest.raises(ValueError, match="mask"):
         stable_heat_kernel(torch.rand(3, 3), mask=torch.ones(4, dtype=torch.bool))
     with pytest.raises(ValueError, match="mask"):

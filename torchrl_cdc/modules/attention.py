@@ -170,6 +170,8 @@ class MessageWeighting(nn.Module):
             raise ValueError(
                 f"strength must have shape (..., N, N), got non-square {tuple(strength.shape)}"
             )
+        if strength.shape[-1] == 0:
+            raise ValueError("strength must describe at least one agent (N >= 1), got N = 0")
         if not strength.is_floating_point():
             raise ValueError(f"strength must be floating point, got {strength.dtype}")
         if mask is not None:

@@ -86,9 +86,16 @@ _HEAT_FLOOR = 1e-12
 # rarely built.
 _FIRST_CHUNK = 24
 _FIRST_CHUNK_DIAGONAL = 2
-# Graphs are processed in blocks of about this many float64 work elements (1 MiB), which keeps
-# the element-wise work in cache: about 2x faster than whole-batch tensors at batch 1024.
+# On CPU, graphs are processed in blocks of about this many float64 work elements (1 MiB),
+# which keeps the element-wise work in cache: about 2x faster than whole-batch tensors at batch
+# 1024. Other devices take the whole batch at once.
 _BLOCK_ELEMENTS = 2**17
+
+
+def _block_size(per_graph: int, device: torch.device, batch: int) -> int:
+    if device.type != "cpu":
+        return max(1, batch)
+    return max(1, _BLOCK_ELEMENTS // per_graph)
 
 
 def default_times(
@@ -105,6 +112,8 @@ def _check_strength(strength: Tensor, mask: Tensor | None) -> None:
             f"strength must have shape (..., N, N) with square last two dimensions, "
             f"got {tuple(strength.shape)}"
         )
+    if strength.shape[-1] == 0:
+        raise ValueError("strength must describe at least one agent (N >= 1), got N = 0")
     if not strength.is_floating_point():
         raise ValueError(f"strength must be a floating-point tensor, got {strength.dtype}")
     if mask is not None:
@@ -240,7 +249,7 @@ def _laplacian_grad(evals: Tensor, evecs: Tensor, times: Tensor, grad_heat: Tens
     flat = [t.reshape(-1, *t.shape[len(evals.shape) - 1 :]) for t in (evals, evecs, times)]
     grad_flat = grad_heat.reshape(-1, n, n)
     out = torch.empty_like(grad_flat)
-    block_size = max(1, _BLOCK_ELEMENTS // n**3)
+    block_size = _block_size(n**3, grad_flat.device, grad_flat.shape[0])
     for first in range(0, out.shape[0], block_size):
         block = slice(first, first + block_size)
         out[block] = _laplacian_grad_block(*(t[block] for t in flat), grad_flat[block])
@@ -318,7 +327,7 @@ def _stable_search(
         num_pairs = rows[pairs].numel()
         if num_pairs == 0:
             continue
-        block_size = max(1, _BLOCK_ELEMENTS // (num_pairs * (first_chunk + 1)))
+        block_size = _block_size(num_pairs * (first_chunk + 1), evals.device, evals.shape[0])
         for first in range(0, evals.shape[0], block_size):
             block = slice(first, first + block_size)
             _search_block(
