@@ -247,6 +247,8 @@ def test_invalid_configuration_raises() -> None:
         MessageWeighting("knn", k=0)
     with pytest.raises(ValueError, match="times"):
         MessageWeighting(times=[0.5])
+    with pytest.raises(ValueError, match="times"):
+        MessageWeighting(times=[0.5, float("nan")])
     with pytest.raises(ValueError, match="in_keys"):
         HeatKernelAttention(in_keys=("c",))
     with pytest.raises(ValueError, match="out_keys"):

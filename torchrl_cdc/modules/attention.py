@@ -37,7 +37,7 @@ from torch import Tensor, nn
 
 from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
-    default_times,
+    _as_times,
     heat_kernel,
     stable_heat_kernel,
 )
@@ -90,11 +90,7 @@ class MessageWeighting(nn.Module):
             raise ValueError(f"p must be non-negative, got {p}")
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"k must be a positive integer, got {k!r}")
-        grid = default_times() if times is None else torch.as_tensor(times, dtype=torch.float64)
-        if grid.dim() != 1 or grid.shape[0] < 2:
-            raise ValueError(
-                f"times must be a 1-D grid of at least 2 points, got {tuple(grid.shape)}"
-            )
+        grid = _as_times(times, torch.device("cpu"))
         self.weighting = weighting
         self.delta = float(delta)
         self.p = float(p)

@@ -1,0 +1,221 @@
+"""Forward plus backward of ``stable_heat_kernel`` against the matrix-exponential reference.
+
+For each team size (default 4 and 10) and a batch of 1024 float32 graphs with sigmoid strengths
+(what the graph builder produces), times ``stable_heat_kernel`` forward and backward, and the
+reference of the tests (P = 300 separate float64 ``torch.matrix_exp`` calls, autograd through
+the selected entries) on the same graphs in the same run. Both are timed warm with torch's
+default thread count, as medians over repeats; the reference, at seconds per call, gets fewer
+repeats (``--reference-batch`` can time it on fewer graphs, scaled linearly to the batch; the
+JSON and the table say so). The fast path is also checked against the reference on the graphs
+the reference ran, and timed once more on one thread for context: the machine is shared, and
+two threads suffer most when another process holds a core. Results go to
+``benchmarks/results/heat_kernel.json``.
+
+    python benchmarks/heat_kernel.py [--n-agents 4 10] [--batch 1024] [--repeats 30]
+        [--reference-batch 1024] [--reference-repeats 3]
+
+Targets (2-core CPU): at most 10 ms for N = 4 and 40 ms for N = 10, and at least 100x faster
+than the reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from common import write_result  # noqa: E402
+from test_heat_kernel import reference_stable_heat_kernel  # noqa: E402
+
+from torchrl_cdc.modules import stable_heat_kernel  # noqa: E402
+
+TARGET_MS = {4: 10.0, 10: 40.0}
+TARGET_SPEEDUP = 100.0
+OWN_FILES = ("torchrl_cdc/modules/heat_kernel.py", "benchmarks/heat_kernel.py")
+
+
+def sigmoid_graphs(batch: int, n: int, seed: int) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    s = torch.sigmoid(torch.randn(batch, n, n, generator=gen))
+    return 0.5 * (s + s.mT)
+
+
+def forward_backward(function: Callable, strength: torch.Tensor, weight: torch.Tensor):
+    """One timed call: forward, a weighted sum, backward to the strengths."""
+    leaf = strength.detach().clone().requires_grad_(True)
+
+    def run() -> torch.Tensor:
+        heat = function(leaf)
+        torch.autograd.grad((heat * weight.to(heat.dtype)).sum(), leaf)
+        return heat
+
+    return run
+
+
+def time_ms(run: Callable, repeats: int, warmup: int) -> list[float]:
+    for _ in range(warmup):
+        run()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
+        times.append((time.perf_counter() - start) * 1e3)
+    return times
+
+
+def own_files_dirty() -> bool | None:
+    try:
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--", *OWN_FILES],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return bool(status.strip())
+
+
+def summary(times: list[float]) -> dict[str, float | list[float]]:
+    ordered = sorted(times)
+    return {
+        "median_ms": round(statistics.median(times), 3),
+        "min_ms": round(ordered[0], 3),
+        "p90_ms": round(ordered[min(len(ordered) - 1, int(0.9 * len(ordered)))], 3),
+        "repeats": len(times),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
+    parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--reference-batch", type=int, default=1024)
+    parser.add_argument("--reference-repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args()
+
+    load_at_start = os.getloadavg()
+    results = {}
+    rows = []
+    for n in args.n_agents:
+        strength = sigmoid_graphs(args.batch, n, args.seed + n)
+        weight = torch.randn(args.batch, n, n, generator=torch.Generator().manual_seed(n))
+        fast = summary(
+            time_ms(
+                forward_backward(stable_heat_kernel, strength, weight), args.repeats, args.warmup
+            )
+        )
+        forward = summary(
+            time_ms(lambda s=strength: stable_heat_kernel(s), args.repeats, args.warmup)
+        )
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        one_thread = summary(
+            time_ms(forward_backward(stable_heat_kernel, strength, weight), args.repeats, 1)
+        )
+        torch.set_num_threads(threads)
+
+        ref_batch = min(args.reference_batch, args.batch)
+        ref_strength, ref_weight = strength[:ref_batch], weight[:ref_batch]
+        # Warm the reference's code paths on a few graphs: a full-size warm-up costs seconds.
+        forward_backward(reference_stable_heat_kernel, ref_strength[:8], ref_weight[:8])()
+        reference = summary(
+            time_ms(
+                forward_backward(reference_stable_heat_kernel, ref_strength, ref_weight),
+                args.reference_repeats,
+                warmup=0,
+            )
+        )
+        scale = args.batch / ref_batch
+        reference_ms = reference["median_ms"] * scale
+        max_error = (
+            (stable_heat_kernel(ref_strength) - reference_stable_heat_kernel(ref_strength))
+            .abs()
+            .max()
+            .item()
+        )
+        speedup = reference_ms / fast["median_ms"]
+        target = TARGET_MS.get(n)
+        results[f"n_agents={n}"] = {
+            "stable_heat_kernel_forward_backward": fast,
+            "stable_heat_kernel_forward_only": forward,
+            "stable_heat_kernel_forward_backward_one_thread": one_thread,
+            "reference_forward_backward": {
+                **reference,
+                "batch_timed": ref_batch,
+                "scaled_to_batch": args.batch,
+                "median_ms_at_batch": round(reference_ms, 1),
+            },
+            "speedup": round(speedup, 1),
+            "max_abs_error_vs_reference": max_error,
+            "target_ms": target,
+            "meets_time_target": None if target is None else fast["median_ms"] <= target,
+            "meets_speedup_target": speedup >= TARGET_SPEEDUP,
+        }
+        rows.append(
+            (n, fast, forward, one_thread, reference_ms, ref_batch, speedup, max_error, target)
+        )
+        print(f"N={n}: done", file=sys.stderr)
+
+    print(f"\nbatch {args.batch}, float32, torch threads {torch.get_num_threads()}")
+    header = (
+        f"{'N':>3} {'fwd+bwd ms':>11} {'(min)':>8} {'fwd ms':>8} {'1 thread':>9} "
+        f"{'reference ms':>13} {'speed-up':>9} {'max err':>9} {'target':>7}"
+    )
+    print(header)
+    for n, fast, forward, one, reference_ms, ref_batch, speedup, error, target in rows:
+        scaled = "*" if ref_batch != args.batch else " "
+        met = "-" if target is None else ("ok" if fast["median_ms"] <= target else "MISSED")
+        print(
+            f"{n:>3} {fast['median_ms']:>11.2f} {fast['min_ms']:>8.2f} {forward['median_ms']:>8.2f} "
+            f"{one['median_ms']:>9.2f} {reference_ms:>12.0f}{scaled} {speedup:>8.0f}x "
+            f"{error:>9.1e} {met:>7}"
+        )
+    if any(row[5] != args.batch for row in rows):
+        print(f"* reference timed on {rows[0][5]} graphs and scaled linearly to {args.batch}")
+    print(f"load average at the end: {os.getloadavg()}")
+
+    if args.no_write:
+        return
+    path = write_result(
+        "heat_kernel.json",
+        {
+            "heat_kernel_code_dirty": own_files_dirty(),
+            "load_average_at_start": load_at_start,
+            "settings": {
+                "batch": args.batch,
+                "dtype": "float32",
+                "strengths": "sigmoid(randn) symmetrised, like the graph builder's output",
+                "loss": "sum(H * w) with a fixed random w, backward to the strengths",
+                "repeats": args.repeats,
+                "warmup": args.warmup,
+                "reference": "tests/test_heat_kernel.py::reference_stable_heat_kernel: 300 "
+                "float64 torch.matrix_exp calls, autograd through the selected entries",
+                "reference_repeats": args.reference_repeats,
+                "seed": args.seed,
+            },
+            "targets": {"ms": TARGET_MS, "speedup": TARGET_SPEEDUP},
+            "results": results,
+        },
+    )
+    print(f"wrote {path.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
