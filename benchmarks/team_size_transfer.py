@@ -1,0 +1,103 @@
+"""Team-size transfer of CDC (paper Appendix A, "Varying the number of agents").
+
+    python benchmarks/team_size_transfer.py RUN_DIR [RUN_DIR ...] [--team-sizes 3 4 5 6 7 8]
+        [--episodes 100] [--out benchmarks/results/team_size_transfer.json]
+
+Each RUN_DIR is a trained run (CDC trained with 4 agents, as in the paper: one on Formation
+Control and one on Dynamic Pack Control); its greedy policy is evaluated with every team size
+on ``--episodes`` episodes, reporting the farthest agent's distance to the landmark at the end
+of the episode (the paper's metric), and the task's own metrics (Formation: reward, time,
+success and the farthest agent's distance to its polygon vertex). See
+:mod:`torchrl_cdc.analysis.transfer` for the definitions.
+
+Writes ``benchmarks/results/team_size_transfer.json`` (``--out``) (command, code version, machine, the run directories
+and their checkpoints, every metric) and ``team_size_transfer.md`` (one table per run, in the layout of the
+paper's table). Takes about a minute per run with 100 episodes on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import RESULTS, machine  # noqa: E402
+
+from torchrl_cdc.analysis.transfer import (  # noqa: E402
+    DEFAULT_TEAM_SIZES,
+    team_size_transfer,
+    transfer_table_markdown,
+)
+from torchrl_cdc.training.trainer import code_version  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--team-sizes", type=int, nargs="+", default=list(DEFAULT_TEAM_SIZES))
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=12_345)
+    parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=RESULTS / "team_size_transfer.json",
+        help="result JSON; the Markdown table goes beside it (.md)",
+    )
+    args = parser.parse_args(argv)
+    reports = []
+    for run_dir in args.run_dirs:
+        try:
+            report = team_size_transfer(
+                run_dir,
+                args.team_sizes,
+                episodes=args.episodes,
+                seed=args.seed,
+                checkpoint=args.checkpoint,
+            )
+        except (ValueError, FileNotFoundError) as error:
+            parser.error(f"{run_dir}: {error}")
+        if report["trained_n_agents"] != 4:
+            print(f"note: {run_dir} was trained with {report['trained_n_agents']} agents, not 4")
+        print(transfer_table_markdown(report))
+        reports.append(report)
+    payload = {
+        "command": shlex.join(
+            [
+                "python",
+                "benchmarks/team_size_transfer.py",
+                *(argv if argv is not None else sys.argv[1:]),
+            ]
+        ),
+        "code_version": code_version(),
+        "machine": machine(),
+        "team_sizes": args.team_sizes,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "runs": reports,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(payload, indent=2) + "\n")
+    header = (
+        "# Team-size transfer (paper Appendix A)\n\n"
+        "Greedy policies evaluated with other team sizes than they were trained with; "
+        "`farthest_distance` is the paper's metric (distance of the farthest agent to the "
+        "landmark at the end of the episode), mean ± std over episodes.\n\n"
+        f"    {payload['command']}\n\n"
+        f"Code: {payload['code_version']['commit']}"
+        f"{' (uncommitted changes)' if payload['code_version']['dirty'] else ''}.\n\n"
+    )
+    tables = "\n".join(transfer_table_markdown(report) for report in reports)
+    args.out.with_suffix(".md").write_text(header + tables)
+    print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+    return reports
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

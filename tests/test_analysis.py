@@ -1,0 +1,240 @@
+"""Communication analysis, team-size transfer and the IPPO heat-kernel agent on tiny runs.
+
+One tiny CDC run per task is trained once for the module; the scripts' outputs are checked for
+existence, shapes and finite values (not for quality: the policies are barely trained).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from PIL import Image
+
+from torchrl_cdc.algorithms import IPPOHeatKernelConfig, IPPOHeatKernelRecipe
+from torchrl_cdc.analysis import (
+    capture_message_weights,
+    degree_centrality,
+    eigenvector_centrality,
+    rollout_run,
+)
+from torchrl_cdc.analysis.plots import frame_steps
+from torchrl_cdc.envs import make_env
+from torchrl_cdc.modules import HeatKernelAttention
+from torchrl_cdc.training import cli
+from torchrl_cdc.training.evaluation import evaluate_run
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "--preset",
+    "tiny",
+    "--frames",
+    "600",
+    "--eval-every",
+    "600",
+    "--warmup-frames",
+    "300",
+    "--eval-episodes",
+    "2",
+    "--final-eval-episodes",
+    "2",
+    "--logger",
+    "none",
+]
+
+
+def load_script(relative: str):
+    path = ROOT / relative
+    spec = importlib.util.spec_from_file_location(path.stem + "_script", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("runs")
+    paths = {}
+    for scenario in ("formation", "pack"):
+        paths[scenario] = root / scenario
+        cli.main(["cdc"], "test", [*TINY, "--scenario", scenario, "--out", str(paths[scenario])])
+    return paths
+
+
+def assert_finite(values) -> None:
+    assert torch.isfinite(torch.as_tensor(values, dtype=torch.float64)).all()
+
+
+def test_rollout_records_graph_and_matches_evaluate(runs):
+    rollout, loaded = rollout_run(runs["formation"], episodes=3)
+    assert loaded.algorithm == "cdc"
+    assert rollout.heat_kernel.shape == (3, 50, 4, 4)
+    assert rollout.positions.shape == (3, 51, 4, 2)
+    assert rollout.landmarks.shape == (3, 51, 1, 2)
+    assert rollout.lengths.tolist() == [50, 50, 50]
+    heat = rollout.heat_kernel
+    assert_finite(heat)
+    assert (heat >= 0).all() and (heat <= 1 + 1e-6).all()
+    torch.testing.assert_close(heat, heat.mT)
+    # Same envs, seed and greedy policy as evaluate_run: the same metrics.
+    reference = evaluate_run(runs["formation"], episodes=3)["metrics"]
+    for name, stats in reference.items():
+        assert rollout.metrics[name].mean().item() == pytest.approx(stats["mean"], abs=1e-5)
+    # The first recorded positions are those the observation of step 0 shows.
+    observation = rollout.rollout.get(("agents", "observation"))[:, 0, :, 2:4]
+    torch.testing.assert_close(rollout.positions[:, 0], observation)
+
+
+def test_capture_needs_a_communication_layer():
+    with pytest.raises(ValueError, match="MessageWeighting"):
+        with capture_message_weights(torch.nn.Linear(2, 2)):
+            pass
+
+
+def test_centrality_matches_networkx():
+    nx = pytest.importorskip("networkx")
+    generator = torch.Generator().manual_seed(0)
+    weights = torch.rand(6, 6, generator=generator, dtype=torch.float64)
+    weights = weights + weights.mT
+    graph = nx.Graph()
+    for u in range(6):
+        for v in range(u + 1, 6):
+            graph.add_edge(u, v, weight=float(weights[u, v]))
+    degrees = dict(graph.degree(weight="weight"))
+    expected = nx.eigenvector_centrality_numpy(graph, weight="weight")
+    torch.testing.assert_close(
+        degree_centrality(weights), torch.tensor([degrees[i] for i in range(6)]).double()
+    )
+    torch.testing.assert_close(
+        eigenvector_centrality(weights), torch.tensor([expected[i] for i in range(6)]).double()
+    )
+    # No edges at all: every agent is equally central.
+    torch.testing.assert_close(eigenvector_centrality(torch.eye(3)), torch.full((3,), 3**-0.5))
+
+
+def test_frame_steps():
+    assert frame_steps(50, 5) == [0, 12, 24, 37, 49]
+    assert frame_steps(3, 5) == [0, 1, 2]
+    assert frame_steps(4, 0) == [0, 1, 2, 3]
+
+
+def test_analyse_communication_outputs(runs, tmp_path):
+    script = load_script("examples/analyse_communication.py")
+    out = tmp_path / "analysis"
+    argv = [str(runs["formation"]), "--episodes", "3", "--max-steps", "8", "--frames", "3"]
+    script.main([*argv, "--out", str(out)])
+    frames = sorted((out / "frames").glob("frame_*.png"))
+    assert [p.name for p in frames] == ["frame_001.png", "frame_005.png", "frame_008.png"]
+    for name in ("frames_strip.png", "heatmap.png", "circular_graph.png", *frames):
+        with Image.open(out / name) as image:
+            assert image.size[0] > 100 and image.size[1] > 100
+    with Image.open(out / "episode_0.gif") as gif:
+        assert gif.n_frames == 8
+
+    degrees = json.loads((out / "degree_centrality.json").read_text())
+    assert degrees["scenario"] == "formation" and degrees["episodes"] == 3
+    for step in ("first_step", "last_step"):
+        stats = degrees[step]
+        assert_finite([stats["mean"], stats["std"], stats["within_episode_std"]])
+        assert torch.tensor(stats["per_episode"]).shape == (3, 4)
+        assert stats["std"] >= 0
+    table = (out / "degree_centrality.md").read_text()
+    assert "| Environment | Beginning of episode | End of episode |" in table
+    assert "Formation Control N = 4" in table
+
+    graph = json.loads((out / "graph.json").read_text())
+    mean_heat = torch.tensor(graph["mean_heat_kernel"])
+    assert mean_heat.shape == (4, 4)
+    assert_finite(mean_heat)
+    centrality = torch.tensor(graph["eigenvector_centrality"])
+    assert centrality.shape == (4,) and (centrality >= 0).all()
+    assert torch.linalg.vector_norm(centrality).item() == pytest.approx(1.0, abs=1e-5)
+    assert torch.tensor(graph["eigenvector_centrality_per_episode"]).shape == (3, 4)
+    assert graph["episode_lengths"] == [8, 8, 8]
+
+
+def test_analyse_pack_marks_leaders(runs, tmp_path):
+    script = load_script("examples/analyse_communication.py")
+    out = tmp_path / "pack"
+    script.main(
+        [str(runs["pack"]), "--episodes", "2", "--max-steps", "3", "--no-gif", "--out", str(out)]
+    )
+    graph = json.loads((out / "graph.json").read_text())
+    assert graph["leaders"] == [0, 1] and graph["scenario"] == "pack"
+    assert len(list((out / "frames").glob("*.png"))) == 3
+    assert not (out / "episode_0.gif").exists()
+
+
+def test_team_size_transfer_script(runs, tmp_path):
+    script = load_script("benchmarks/team_size_transfer.py")
+    out = tmp_path / "transfer.json"
+    argv = [str(runs["formation"]), str(runs["pack"]), "--team-sizes", "3", "5"]
+    script.main([*argv, "--episodes", "3", "--out", str(out)])
+    payload = json.loads(out.read_text())
+    assert payload["code_version"]["commit"] and "team_size_transfer.py" in payload["command"]
+    formation, pack = payload["runs"]
+    assert (formation["scenario"], pack["scenario"]) == ("formation", "pack")
+    for report in (formation, pack):
+        assert report["trained_n_agents"] == 4 and report["run"]
+        assert [row["n_agents"] for row in report["results"]] == [3, 5]
+        for row in report["results"]:
+            for stats in row["metrics"].values():
+                assert_finite([stats["mean"], stats["std"]])
+    assert set(formation["results"][0]["metrics"]) >= {
+        "farthest_distance",
+        "farthest_target_distance",
+        "success",
+        "reward",
+    }
+    for row in pack["results"]:
+        metrics = row["metrics"]
+        assert metrics["farthest_distance"] == metrics["distance"]
+        assert 0 < metrics["farthest_distance"]["mean"] < 2 * math.sqrt(2) + 0.5
+    table = out.with_suffix(".md").read_text()
+    assert "| # agents | farthest_distance |" in table
+
+
+@pytest.mark.parametrize("continuous", [True, False])
+def test_ippo_heat_kernel_recipe_learns_a_step(continuous):
+    env = make_env("formation", 3, 2, seed=0, continuous_actions=continuous)
+    recipe = IPPOHeatKernelRecipe(env, IPPOHeatKernelConfig(epochs=1, minibatch_size=6))
+    assert any(isinstance(m, HeatKernelAttention) for m in recipe.policy.modules())
+    with torch.no_grad():
+        batch = env.rollout(4, policy=recipe.collector_policy)
+    assert ("agents", "pairwise_message") not in batch.keys(include_nested=True)
+    info = recipe.learn(batch)
+    assert_finite(list(info.values()))
+    assert recipe.updates_done == 1
+
+
+def test_ippo_heat_kernel_example(tmp_path):
+    script = load_script("examples/ippo_heat_kernel.py")
+    results = tmp_path / "ippo_heat_kernel.json"
+    argv = ["--frames", "300", "--seeds", "0", "--runs-dir", str(tmp_path / "runs")]
+    argv += ["--results", str(results), "--"]
+    flags = ["--num-envs", "10", "--steps-per-batch", "30", "--eval-every", "300"]
+    flags += ["--eval-episodes", "2", "--final-eval-episodes", "2", "--epochs", "1"]
+    flags += ["--minibatch-size", "100", "--logger", "none", "--no-progress-bar"]
+    payload = script.main([*argv, *flags])
+    assert set(payload["summary"]) == {"ippo", "ippo_heat_kernel"}
+    assert payload["code_version"]["commit"]
+    for run in payload["runs"]:
+        assert run["frames"] >= 300 and run["command"].startswith("python examples/")
+        for stats in run["metrics"].values():
+            assert_finite([stats["mean"], stats["std"]])
+    assert results.with_suffix(".md").is_file() and results.with_suffix(".png").is_file()
+    # Finished runs are reused; a run dir trained with other flags is refused.
+    again = script.main([*argv, *flags])
+    assert again["runs"] == payload["runs"]
+    with pytest.raises(ValueError, match="other flags"):
+        script.main([*argv, *flags, "--lr", "1e-3"])
+    # The analysis tools read the heat kernel of the IPPO agent too.
+    heat_run = tmp_path / "runs" / "ippo_heat_kernel_formation_N4_s0"
+    rollout, loaded = rollout_run(heat_run, episodes=2, max_steps=3)
+    assert loaded.algorithm == "ippo_heat_kernel"
+    assert rollout.heat_kernel.shape == (2, 3, 4, 4)
+    assert_finite(rollout.heat_kernel)

@@ -1,0 +1,44 @@
+"""Analysis of trained runs: the learned communication graph and team-size transfer.
+
+Built on the training layer (it loads run directories), so it sits beside
+``torchrl_cdc.training`` in the package's layering.
+
+* :mod:`.rollout`: greedy rollouts recording positions and the message weights ``H^t``.
+* :mod:`.centrality`: degree and eigenvector centrality (paper Table 3, Fig. 6).
+* :mod:`.plots`: arena frames, GIF, heatmap and circular graph (paper Figs. 5-6).
+* :mod:`.communication`: everything of paper Section 4.4 for one run, written to a folder.
+* :mod:`.transfer`: a policy trained with one team size evaluated with others (paper Appendix A).
+"""
+
+from torchrl_cdc.analysis.centrality import (
+    degree_centrality,
+    degree_statistics,
+    degree_table_markdown,
+    eigenvector_centrality,
+)
+from torchrl_cdc.analysis.communication import analyse_communication
+from torchrl_cdc.analysis.rollout import (
+    CommunicationRollout,
+    LoadedRun,
+    capture_message_weights,
+    load_run,
+    record_rollout,
+    rollout_run,
+)
+from torchrl_cdc.analysis.transfer import team_size_transfer, transfer_table_markdown
+
+__all__ = [
+    "CommunicationRollout",
+    "LoadedRun",
+    "analyse_communication",
+    "capture_message_weights",
+    "degree_centrality",
+    "degree_statistics",
+    "degree_table_markdown",
+    "eigenvector_centrality",
+    "load_run",
+    "record_rollout",
+    "rollout_run",
+    "team_size_transfer",
+    "transfer_table_markdown",
+]

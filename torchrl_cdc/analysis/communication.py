@@ -1,0 +1,149 @@
+"""All the communication analysis of paper Section 4.4 for one trained run, written to a folder.
+
+:func:`analyse_communication` rolls out greedy episodes of a run (:func:`rollout_run`) and
+writes:
+
+* ``frames/frame_<t>.png`` and ``frames_strip.png``: the graph ``G^t_H`` on the arena at a few
+  steps of one episode (Fig. 5), and ``episode_<k>.gif`` with every step;
+* ``heatmap.png`` and ``circular_graph.png``: the episode-averaged ``H`` as a heatmap and on a
+  circular layout with node size proportional to eigenvector centrality (Fig. 6);
+* ``degree_centrality.json`` and ``degree_centrality.md``: degree centrality, mean ± std at the
+  first and the last step of every episode (Table 3);
+* ``graph.json``: the drawn episode's averaged ``H``, every episode's eigenvector centrality and
+  the episodes' task metrics.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from torchrl_cdc.analysis.centrality import (
+    degree_statistics,
+    degree_table_markdown,
+    eigenvector_centrality,
+)
+from torchrl_cdc.analysis.plots import (
+    frame_steps,
+    plot_circular_graph,
+    plot_heatmap,
+    save_frame_strip,
+    save_frames,
+    save_gif,
+)
+from torchrl_cdc.analysis.rollout import rollout_run
+
+__all__ = ["analyse_communication"]
+
+
+def analyse_communication(
+    run_dir: str | Path,
+    out_dir: str | Path | None = None,
+    *,
+    episodes: int = 10,
+    episode: int = 0,
+    n_frames: int | None = 5,
+    n_agents: int | None = None,
+    checkpoint: str = "best.pt",
+    seed: int = 12_345,
+    max_steps: int | None = None,
+    gif: bool = True,
+    fps: int = 5,
+) -> dict[str, Any]:
+    """Write the figures and tables of paper Section 4.4 for ``run_dir`` to ``out_dir``.
+
+    Args:
+        run_dir: a run directory of a communicating recipe (CDC, or the IPPO heat-kernel agent).
+        out_dir: output folder (default ``run_dir/analysis``).
+        episodes: greedy episodes to roll out (Table 3 statistics pool all of them).
+        episode: the episode drawn in the frames, GIF, heatmap and circular graph.
+        n_frames: PNG frames spread over the drawn episode (None or 0: every step).
+        n_agents: roll out with another team size than the run was trained with.
+        checkpoint, seed, max_steps: see :func:`torchrl_cdc.analysis.rollout.rollout_run`.
+        gif, fps: write the animated GIF, at this frame rate.
+
+    Returns:
+        The paths written (``{name: path}``) and the degree statistics.
+    """
+    run_dir = Path(run_dir)
+    out_dir = Path(out_dir) if out_dir is not None else run_dir / "analysis"
+    if not 0 <= episode < episodes:
+        raise ValueError(f"episode must be in [0, {episodes}), got {episode}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rollout, loaded = rollout_run(
+        run_dir,
+        episodes=episodes,
+        n_agents=n_agents,
+        checkpoint=checkpoint,
+        seed=seed,
+        max_steps=max_steps,
+    )
+    source = {
+        "run": str(run_dir),
+        "algorithm": loaded.algorithm,
+        "checkpoint": loaded.checkpoint.name,
+        "checkpoint_frames": loaded.checkpoint_frames,
+        "trained_n_agents": loaded.train_config.n_agents,
+        "seed": seed,
+    }
+    written: dict[str, Any] = {}
+    steps = frame_steps(int(rollout.lengths[episode]), n_frames)
+    written["frames"] = [str(p) for p in save_frames(rollout, episode, out_dir / "frames", steps)]
+    written["frames_strip"] = str(
+        save_frame_strip(rollout, episode, out_dir / "frames_strip.png", steps)
+    )
+    if gif:
+        written["gif"] = str(
+            save_gif(rollout, episode, out_dir / f"episode_{episode}.gif", fps=fps)
+        )
+
+    mean_heat = rollout.mean_heat_kernel(episode)
+    centrality = eigenvector_centrality(mean_heat)
+    label = f"{rollout.scenario} N={rollout.n_agents}, episode {episode}"
+    written["heatmap"] = str(
+        plot_heatmap(
+            mean_heat, out_dir / "heatmap.png", leaders=rollout.leaders, title=f"mean H, {label}"
+        )
+    )
+    written["circular_graph"] = str(
+        plot_circular_graph(
+            mean_heat,
+            centrality,
+            out_dir / "circular_graph.png",
+            leaders=rollout.leaders,
+            title=f"eigenvector centrality, {label}",
+        )
+    )
+
+    degrees = {**source, **degree_statistics(rollout)}
+    (out_dir / "degree_centrality.json").write_text(json.dumps(degrees, indent=2) + "\n")
+    table = (
+        "Degree centrality (weighted degree of H^t, mean ± (std) over all agents of "
+        f"{rollout.n_episodes} greedy episodes), at the first and last step; {loaded.algorithm} "
+        f"run `{run_dir}` ({loaded.checkpoint.name}, {loaded.checkpoint_frames} frames).\n\n"
+        + degree_table_markdown([degrees])
+    )
+    (out_dir / "degree_centrality.md").write_text(table)
+    written["degree_centrality_json"] = str(out_dir / "degree_centrality.json")
+    written["degree_centrality_md"] = str(out_dir / "degree_centrality.md")
+
+    every_mean = [rollout.mean_heat_kernel(e) for e in range(rollout.n_episodes)]
+    graph = {
+        **source,
+        "scenario": rollout.scenario,
+        "n_agents": rollout.n_agents,
+        "episodes": rollout.n_episodes,
+        "drawn_episode": episode,
+        "leaders": list(rollout.leaders),
+        "episode_lengths": rollout.lengths.tolist(),
+        "mean_heat_kernel": mean_heat.tolist(),
+        "eigenvector_centrality": centrality.tolist(),
+        "eigenvector_centrality_per_episode": [
+            eigenvector_centrality(h).tolist() for h in every_mean
+        ],
+        "metrics_per_episode": {k: v.tolist() for k, v in rollout.metrics.items()},
+    }
+    (out_dir / "graph.json").write_text(json.dumps(graph, indent=2) + "\n")
+    written["graph_json"] = str(out_dir / "graph.json")
+    return {"written": written, "degree_centrality": degrees}

@@ -1,0 +1,282 @@
+"""Greedy rollouts of a trained run that record the communication graph (paper Section 4.4).
+
+The communication analysis of the paper (Figs. 5-6, Table 3) needs, at every step ``t`` of an
+episode, the agents' and landmarks' positions and the weight matrix ``H^t`` of the messages
+(Eq. 6, the stable heat kernel for CDC). :func:`record_rollout` runs a policy for one episode
+in each of the env's vectorised environments and captures ``H^t`` with a forward hook on every
+:class:`~torchrl_cdc.modules.MessageWeighting` inside the policy, so it works for any policy
+built from :class:`~torchrl_cdc.modules.HeatKernelAttention` (CDC, its ablations, the IPPO
+heat-kernel agent) without rebuilding it.
+
+``H^t`` is computed from the observation of step ``t``, i.e. from the positions *before* the
+step's action; ``positions[:, t]`` holds those positions, and ``positions[:, T]`` the final ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_cdc.envs import episode_horizon, make_env, scenario_name, scenario_of
+from torchrl_cdc.envs.metrics import episode_metrics
+from torchrl_cdc.envs.pack import N_LEADERS
+from torchrl_cdc.modules import MessageWeighting
+
+__all__ = [
+    "CommunicationRollout",
+    "LoadedRun",
+    "capture_message_weights",
+    "load_run",
+    "record_rollout",
+    "rollout_run",
+]
+
+HEAT_KERNEL_KEY = ("agents", "heat_kernel")
+# Pairwise messages are (N, N, F) per step; a rollout keeps only what the analysis reads.
+_BULKY_KEYS = (("agents", "pairwise_message"), ("agents", "message"))
+
+
+@dataclass
+class CommunicationRollout:
+    """One greedy episode per environment, with the communication graph at every step.
+
+    Shapes use ``E`` episodes, ``T`` steps, ``N`` agents and ``L`` landmarks.
+
+    Attributes:
+        scenario: task name (``"formation"``, ``"pack"``, ...).
+        heat_kernel: ``H^t`` (E, T, N, N), the message weights of Eq. 6 at each step.
+        positions: agent positions (E, T + 1, N, 2); index ``t < T`` is where ``H^t`` was built.
+        landmarks: landmark positions (E, T + 1, L, 2), same indexing.
+        lengths: (E,) number of steps of each episode (``T`` unless it terminated early).
+        leaders: indices of the leader agents (Pack: agents 0 and 1), drawn in red.
+        metrics: the paper's per-episode metrics for the task, ``{name: (E,)}``, as computed by
+            :func:`torchrl_cdc.envs.evaluate`.
+        rollout: the stacked ``[E, T]`` TensorDict of the steps (without pairwise messages).
+    """
+
+    scenario: str
+    heat_kernel: Tensor
+    positions: Tensor
+    landmarks: Tensor
+    lengths: Tensor
+    leaders: tuple[int, ...]
+    metrics: dict[str, Tensor]
+    rollout: TensorDictBase = field(repr=False)
+
+    @property
+    def n_episodes(self) -> int:
+        return self.heat_kernel.shape[0]
+
+    @property
+    def n_agents(self) -> int:
+        return self.heat_kernel.shape[-1]
+
+    def episode_heat_kernel(self, episode: int) -> Tensor:
+        """``H^t`` (T_e, N, N) over the steps of one episode."""
+        return self.heat_kernel[episode, : int(self.lengths[episode])]
+
+    def mean_heat_kernel(self, episode: int) -> Tensor:
+        """The episode average ``(sum_t H^t) / T`` of paper Fig. 6 (N, N)."""
+        return self.episode_heat_kernel(episode).mean(0)
+
+    def final_positions(self) -> tuple[Tensor, Tensor]:
+        """Agent (E, N, 2) and landmark (E, L, 2) positions after each episode's last step."""
+        index = self.lengths.long().view(-1, 1, 1, 1)
+        agents = self.positions.gather(1, index.expand(-1, 1, *self.positions.shape[2:]))
+        landmarks = self.landmarks.gather(1, index.expand(-1, 1, *self.landmarks.shape[2:]))
+        return agents[:, 0], landmarks[:, 0]
+
+    def farthest_landmark_distance(self) -> Tensor:
+        """(E,) distance of the farthest agent to its nearest landmark after the last step."""
+        agents, landmarks = self.final_positions()
+        distances = torch.cdist(agents, landmarks).min(-1).values
+        return distances.max(-1).values
+
+
+@contextmanager
+def capture_message_weights(policy: torch.nn.Module) -> Iterator[list[Tensor]]:
+    """Record the weight matrix ``W`` of every :class:`MessageWeighting` call inside ``policy``.
+
+    Yields a list that receives one (..., N, N) tensor (detached) per call, in call order.
+
+    Raises:
+        ValueError: ``policy`` has no message-weighting layer (e.g. MADDPG or plain IPPO).
+    """
+    layers = [module for module in policy.modules() if isinstance(module, MessageWeighting)]
+    if not layers:
+        raise ValueError(
+            f"{type(policy).__name__} has no MessageWeighting (HeatKernelAttention) layer; "
+            "only communicating policies have a graph to analyse"
+        )
+    captured: list[Tensor] = []
+
+    def hook(module: torch.nn.Module, args: Any, output: tuple[Tensor, Tensor]) -> None:
+        captured.append(output[1].detach())
+
+    handles = [layer.register_forward_hook(hook) for layer in layers]
+    try:
+        yield captured
+    finally:
+        for handle in handles:
+            handle.remove()
+
+
+def leaders_of(scenario: str) -> tuple[int, ...]:
+    """Agents drawn as leaders: Pack's ``agent_0`` and ``agent_1``; none elsewhere."""
+    return tuple(range(N_LEADERS)) if scenario == "pack" else ()
+
+
+def record_rollout(
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    env: EnvBase,
+    *,
+    max_steps: int | None = None,
+) -> CommunicationRollout:
+    """Run one greedy episode in each of ``env``'s environments and record the graph.
+
+    Args:
+        policy: a policy containing a :class:`MessageWeighting` layer (run under
+            ``torch.no_grad()`` and ``ExplorationType.DETERMINISTIC``, as in evaluation).
+        env: a VMAS env built by :func:`torchrl_cdc.envs.make_env`; it is reset first.
+        max_steps: stop after this many steps (default: the task's horizon). The metrics of a
+            truncated episode are those of its steps so far.
+    """
+    scenario = scenario_of(env)
+    task = scenario_name(env)
+    steps = episode_horizon(env) if max_steps is None else min(max_steps, episode_horizon(env))
+    if steps < 1:
+        raise ValueError(f"max_steps must be positive, got {max_steps}")
+
+    def snapshot() -> tuple[Tensor, Tensor]:
+        agents = torch.stack([agent.state.pos for agent in scenario.world.agents], 1)
+        landmarks = torch.stack([mark.state.pos for mark in scenario.world.landmarks], 1)
+        return agents.detach().clone(), landmarks.detach().clone()
+
+    positions, landmarks, records = [], [], []
+    with (
+        torch.no_grad(),
+        set_exploration_type(ExplorationType.DETERMINISTIC),
+        capture_message_weights(policy) as weights,
+    ):
+        td = env.reset()
+        for _ in range(steps):
+            agents, marks = snapshot()
+            positions.append(agents)
+            landmarks.append(marks)
+            td = policy(td)
+            td.set(HEAT_KERNEL_KEY, weights[-1])
+            td = env.step(td)
+            records.append(td.exclude(*_BULKY_KEYS).clone())
+            td = env.step_mdp(td)
+        agents, marks = snapshot()
+        positions.append(agents)
+        landmarks.append(marks)
+    rollout = torch.stack(records, dim=1)
+    done = rollout.get(("next", "done")).reshape(rollout.shape).bool()
+    lengths = torch.where(
+        done.any(1), done.long().argmax(1) + 1, torch.full_like(done[:, 0], steps, dtype=torch.long)
+    )
+    return CommunicationRollout(
+        scenario=task,
+        heat_kernel=rollout.get(HEAT_KERNEL_KEY).float(),
+        positions=torch.stack(positions, 1),
+        landmarks=torch.stack(landmarks, 1),
+        lengths=lengths,
+        leaders=leaders_of(task),
+        metrics=episode_metrics(task, rollout, env),
+        rollout=rollout,
+    )
+
+
+@dataclass
+class LoadedRun:
+    """A trained policy rebuilt from a run directory, with the configs it was trained with."""
+
+    policy: torch.nn.Module
+    algorithm: str
+    train_config: Any
+    algorithm_config: Any
+    checkpoint: Path
+    checkpoint_frames: int
+
+
+def load_run(
+    run_dir: str | Path,
+    env: EnvBase,
+    *,
+    checkpoint: str = "best.pt",
+    device: str | None = None,
+) -> LoadedRun:
+    """Rebuild the greedy policy of ``run_dir`` for ``env`` (any team size) and load its weights.
+
+    Falls back to ``last.pt`` when ``checkpoint`` is missing, as
+    :func:`torchrl_cdc.training.evaluation.evaluate_run` does.
+    """
+    from torchrl_cdc.algorithms import ALGORITHMS
+    from torchrl_cdc.training.checkpoint import load_checkpoint
+    from torchrl_cdc.training.cli import load_run_configs
+
+    run_dir = Path(run_dir)
+    algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
+    device = device or train_config.device
+    path = run_dir / "checkpoints" / checkpoint
+    if not path.is_file():
+        path = run_dir / "checkpoints" / "last.pt"
+    state = load_checkpoint(path, map_location=device)
+    n_agents = env.full_action_spec["agents", "action"].shape[-2]
+    if getattr(algo_config, "critic", None) == "mlp" and n_agents != train_config.n_agents:
+        algo_config.critic = "lstm"  # the fixed-size critic is not used by the policy
+    recipe = ALGORITHMS[algorithm].recipe_cls(env, algo_config, device=device)
+    recipe.policy.load_state_dict(state["policy"])
+    recipe.policy.eval()
+    return LoadedRun(
+        policy=recipe.policy,
+        algorithm=algorithm,
+        train_config=train_config,
+        algorithm_config=algo_config,
+        checkpoint=path,
+        checkpoint_frames=int(state["frames_done"]),
+    )
+
+
+def rollout_run(
+    run_dir: str | Path,
+    *,
+    episodes: int = 10,
+    n_agents: int | None = None,
+    checkpoint: str = "best.pt",
+    seed: int = 12_345,
+    max_steps: int | None = None,
+    device: str | None = None,
+) -> tuple[CommunicationRollout, LoadedRun]:
+    """Roll out ``episodes`` greedy episodes of a saved run (optionally with another team size).
+
+    The envs are built from the run's own task settings; ``seed`` defaults to the one of
+    :func:`torchrl_cdc.training.evaluation.evaluate_run`, so the metrics match it.
+    """
+    from torchrl_cdc.training.cli import load_run_configs
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    _, train_config, _, _ = load_run_configs(Path(run_dir))
+    env = make_env(
+        train_config.scenario,
+        n_agents if n_agents is not None else train_config.n_agents,
+        episodes,
+        seed=seed,
+        device=device or train_config.device,
+        continuous_actions=train_config.continuous_actions,
+        max_steps=train_config.max_steps,
+        **train_config.scenario_kwargs,
+    )
+    loaded = load_run(run_dir, env, checkpoint=checkpoint, device=device)
+    return record_rollout(loaded.policy, env, max_steps=max_steps), loaded
