@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule, Recipe
 from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
 from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
+from torchrl_cdc.algorithms.ippo_heat_kernel import IPPOHeatKernelConfig, IPPOHeatKernelRecipe
 from torchrl_cdc.algorithms.maddpg import MADDPGConfig, MADDPGRecipe
 
 
@@ -20,6 +21,7 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
     "cdc": AlgorithmSpec(CDCConfig, CDCRecipe),
     "maddpg": AlgorithmSpec(MADDPGConfig, MADDPGRecipe),
     "ippo": AlgorithmSpec(IPPOConfig, IPPORecipe),
+    "ippo_heat_kernel": AlgorithmSpec(IPPOHeatKernelConfig, IPPOHeatKernelRecipe),
 }
 
 __all__ = [
@@ -29,6 +31,8 @@ __all__ = [
     "CDCRecipe",
     "IPPOConfig",
     "IPPORecipe",
+    "IPPOHeatKernelConfig",
+    "IPPOHeatKernelRecipe",
     "MADDPGConfig",
     "MADDPGRecipe",
     "OffPolicyRecipe",

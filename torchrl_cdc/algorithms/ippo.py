@@ -14,7 +14,8 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import EnvBase
@@ -72,20 +73,9 @@ class IPPORecipe(Recipe):
         if not discrete and type(action_spec).__name__ not in ("Bounded", "BoundedContinuous"):
             raise ValueError(f"IPPO supports Bounded or OneHot action specs, got {action_spec}")
 
-        def mlp(outputs: int) -> MultiAgentMLP:
-            return MultiAgentMLP(
-                n_agent_inputs=observation_dim,
-                n_agent_outputs=outputs,
-                n_agents=n_agents,
-                centralized=False,
-                share_params=True,
-                num_cells=list(config.hidden_sizes),
-                device=self.device,
-            )
-
         if discrete:
-            backbone = TensorDictModule(
-                mlp(action_dim), in_keys=[KEYS["observation"]], out_keys=[("agents", "logits")]
+            backbone = self.policy_backbone(
+                observation_dim, n_agents, action_dim, [("agents", "logits")]
             )
             self.policy = ProbabilisticActor(
                 backbone,
@@ -98,10 +88,8 @@ class IPPORecipe(Recipe):
             low, high = action_spec.space.low, action_spec.space.high
             while low.ndim > 1:
                 low, high = low[0], high[0]
-            backbone = TensorDictModule(
-                torch.nn.Sequential(mlp(2 * action_dim), NormalParamExtractor()),
-                in_keys=[KEYS["observation"]],
-                out_keys=[("agents", "loc"), ("agents", "scale")],
+            backbone = self.policy_backbone(
+                observation_dim, n_agents, 2 * action_dim, [("agents", "loc"), ("agents", "scale")]
             )
             self.policy = ProbabilisticActor(
                 backbone,
@@ -112,7 +100,11 @@ class IPPORecipe(Recipe):
                 return_log_prob=True,
             )
         self.collector_policy = self.policy
-        critic = TensorDictModule(mlp(1), in_keys=[KEYS["observation"]], out_keys=[KEYS["value"]])
+        critic = TensorDictModule(
+            self.agent_mlp(observation_dim, n_agents, 1),
+            in_keys=[KEYS["observation"]],
+            out_keys=[KEYS["value"]],
+        )
         self.loss_module = IPPOLoss(
             self.policy,
             critic,
@@ -134,6 +126,32 @@ class IPPORecipe(Recipe):
         self.optimizer = torch.optim.Adam(self.loss_module.parameters(), lr=config.lr)
         self.frames_seen = 0
         self.updates_done = 0
+
+    def agent_mlp(self, observation_dim: int, n_agents: int, outputs: int) -> MultiAgentMLP:
+        """A per-agent MLP on each agent's own observation, parameters shared by the agents."""
+        return MultiAgentMLP(
+            n_agent_inputs=observation_dim,
+            n_agent_outputs=outputs,
+            n_agents=n_agents,
+            centralized=False,
+            share_params=True,
+            num_cells=list(self.config.hidden_sizes),
+            device=self.device,
+        )
+
+    def policy_backbone(
+        self, observation_dim: int, n_agents: int, outputs: int, out_keys: list[NestedKey]
+    ) -> TensorDictModuleBase:
+        """The policy network: reads ``("agents", "observation")``, writes ``out_keys``.
+
+        ``out_keys`` is ``[logits]`` (discrete, ``outputs`` = number of actions) or
+        ``[loc, scale]`` (continuous, ``outputs`` = twice the action size, split by
+        ``NormalParamExtractor``). Subclasses override it to change the policy's architecture.
+        """
+        network = self.agent_mlp(observation_dim, n_agents, outputs)
+        if len(out_keys) == 2:
+            network = torch.nn.Sequential(network, NormalParamExtractor())
+        return TensorDictModule(network, in_keys=[KEYS["observation"]], out_keys=out_keys)
 
     def learn(self, batch: TensorDictBase) -> dict[str, float]:
         batch = broadcast_group_flags(batch.to(self.device))

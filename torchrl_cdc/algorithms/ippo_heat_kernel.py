@@ -1,0 +1,106 @@
+"""IPPO whose policy communicates through CDC's heat-kernel attention (paper Eqs. 1-8 in PPO).
+
+A reuse example of :class:`~torchrl_cdc.modules.HeatKernelAttention` outside CDC: the policy of
+:class:`~torchrl_cdc.algorithms.IPPORecipe` (TorchRL's ``IPPOLoss``, GAE, ``ProbabilisticActor``
+with a ``TanhNormal``) with its per-agent MLP replaced by
+
+1. :class:`~torchrl_cdc.modules.GraphBuilder` (Eqs. 1-2): observations -> pairwise messages
+   ``c_uv`` and connectivity strengths ``s_uv``;
+2. :class:`~torchrl_cdc.modules.HeatKernelAttention` (Eqs. 3-6): ``m_u = sum_v H_uv c_uv`` with
+   ``H`` the stable heat kernel of the strengths;
+3. a per-agent MLP (IPPO's, two hidden layers of 64 with tanh) from ``m_u`` to the action
+   distribution's parameters (``loc``/``scale``, or logits for discrete actions), as Eq. 8
+   maps ``m_u`` to the action.
+
+Everything else, the critic included (each agent's value from its own observation), is plain
+IPPO's, so a comparison with ``ippo`` isolates the communication layer. All parameters are
+shared by the agents and act per agent or per pair, so the policy runs with any team size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from tensordict.nn import (
+    NormalParamExtractor,
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+)
+from tensordict.utils import NestedKey
+from torchrl.modules import MLP
+
+from torchrl_cdc.algorithms.ippo import KEYS, IPPOConfig, IPPORecipe
+from torchrl_cdc.modules import WEIGHTINGS, GraphBuilder, HeatKernelAttention
+
+PAIRWISE_MESSAGE_KEY = ("agents", "pairwise_message")
+CONNECTIVITY_KEY = ("agents", "connectivity")
+MESSAGE_KEY = ("agents", "message")
+
+
+@dataclass
+class IPPOHeatKernelConfig(IPPOConfig):
+    """IPPO's hyperparameters plus the communication layer's (CDC's defaults).
+
+    ``hidden_sizes`` sizes the graph builder's ``phi_c``/``phi_s`` and the action MLP alike.
+    """
+
+    message_dim: int = 64
+    weighting: str = "heat"
+    delta: float = 0.05
+    fixed_time: float = 1.0
+
+    def validate(self) -> None:
+        super().validate()
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
+        if not 0.0 < self.delta < 1.0:
+            raise ValueError(f"delta must be in (0, 1), got {self.delta}")
+        if self.message_dim <= 0:
+            raise ValueError(f"message_dim must be positive, got {self.message_dim}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class IPPOHeatKernelRecipe(IPPORecipe):
+    """IPPO with a GraphBuilder -> HeatKernelAttention -> MLP policy; IPPO's critic."""
+
+    name = "ippo_heat_kernel"
+
+    def policy_backbone(
+        self, observation_dim: int, n_agents: int, outputs: int, out_keys: list[NestedKey]
+    ) -> TensorDictModuleBase:
+        config = self.config
+        graph = GraphBuilder(
+            observation_dim,
+            config.message_dim,
+            config.hidden_sizes,
+            in_key=KEYS["observation"],
+            out_keys=(PAIRWISE_MESSAGE_KEY, CONNECTIVITY_KEY),
+        )
+        attention = HeatKernelAttention(
+            config.weighting,
+            in_keys=(PAIRWISE_MESSAGE_KEY, CONNECTIVITY_KEY),
+            out_keys=(MESSAGE_KEY,),
+            delta=config.delta,
+            p=config.fixed_time,
+        )
+        head: torch.nn.Module = MLP(
+            in_features=config.message_dim,
+            out_features=outputs,
+            num_cells=list(config.hidden_sizes),
+            activation_class=torch.nn.Tanh,
+        )
+        if len(out_keys) == 2:
+            head = torch.nn.Sequential(head, NormalParamExtractor())
+        # Only the distribution's parameters leave the module: the (N, N, F) pairwise messages
+        # would otherwise be stored in every collected batch.
+        return TensorDictSequential(
+            graph,
+            attention,
+            TensorDictModule(head, in_keys=[MESSAGE_KEY], out_keys=out_keys),
+            selected_out_keys=list(out_keys),
+        ).to(self.device)
