@@ -9,7 +9,8 @@ trainer, then writes their final greedy metrics (best checkpoint, ``final_eval_e
 episodes), the commands and the commit to ``benchmarks/results/ippo_heat_kernel.json`` (and
 ``.md``, and a learning-curve figure ``.png``). Finished runs are reused and killed ones resumed,
 so the script can be run again to complete the grid. Flags after ``--`` go to every training
-run (``python examples/train_baseline.py --help`` lists them).
+run; ``python examples/ippo_heat_kernel.py train --algorithm ippo_heat_kernel [FLAGS]`` trains a
+single run (``train --help`` lists the flags).
 
 Measured on the 2-core CPU while other trainings were running: about 1,000 frames/s for
 ``ippo`` and 475 for ``ippo_heat_kernel``, so 500k frames take about 9 and 18 minutes per seed.
@@ -61,7 +62,7 @@ def train_one(
         str(out),
         *extra,
     ]
-    command = shlex.join(["python", "examples/train_baseline.py", *argv])
+    command = shlex.join(["python", "examples/ippo_heat_kernel.py", "train", *argv])
     config_path = out / "config.json"
     if config_path.is_file():
         saved = shlex.split(json.loads(config_path.read_text()).get("command", ""))[1:]
@@ -153,6 +154,10 @@ def plot_curves(runs: list[dict[str, Any]], path: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["train"]:
+        # One run, with the trainer's own flags (what the result file records per run).
+        return cli.main(list(VARIANTS), DESCRIPTION, argv[1:])
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -201,7 +206,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             [
                 "python",
                 "examples/ippo_heat_kernel.py",
-                *(argv if argv is not None else sys.argv[1:]),
+                *argv,
             ]
         ),
         "code_version": code_version(),

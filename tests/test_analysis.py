@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -232,9 +233,22 @@ def test_ippo_heat_kernel_example(tmp_path):
     assert again["runs"] == payload["runs"]
     with pytest.raises(ValueError, match="other flags"):
         script.main([*argv, *flags, "--lr", "1e-3"])
+    with pytest.raises(SystemExit) as raised:
+        script.main(["train", "--help"])
+    assert raised.value.code == 0
     # The analysis tools read the heat kernel of the IPPO agent too.
     heat_run = tmp_path / "runs" / "ippo_heat_kernel_formation_N4_s0"
     rollout, loaded = rollout_run(heat_run, episodes=2, max_steps=3)
     assert loaded.algorithm == "ippo_heat_kernel"
     assert rollout.heat_kernel.shape == (2, 3, 4, 4)
     assert_finite(rollout.heat_kernel)
+
+
+def test_docs_reuse_example_runs():
+    text = (ROOT / "docs" / "analysis.md").read_text()
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "IPPOLoss" in b]
+    assert len(blocks) == 1
+    namespace: dict = {}
+    exec(compile(blocks[0], "docs/analysis.md", "exec"), namespace)
+    assert torch.isfinite(namespace["losses"]["loss_objective"])
+    assert namespace["batch"].get(("agents", "action")).shape == (16, 10, 4, 2)
