@@ -28,8 +28,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from torchrl_cdc.analysis.rollout import CommunicationRollout, record_rollout
-from torchrl_cdc.envs import make_env
+from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 
 __all__ = ["episode_transfer_metrics", "team_size_transfer", "transfer_table_markdown"]
 
@@ -55,25 +54,6 @@ def episode_transfer_metrics(rollout: CommunicationRollout) -> dict[str, Tensor]
         final = matched[torch.arange(matched.shape[0]), last]
         metrics["farthest_target_distance"] = final.max(-1).values
     return {key: value.float() for key, value in metrics.items()}
-
-
-def _policy_rollout(run_dir: Path, n_agents: int, episodes: int, seed: int, checkpoint: str):
-    from torchrl_cdc.analysis.rollout import load_run
-    from torchrl_cdc.training.cli import load_run_configs
-
-    _, train_config, _, _ = load_run_configs(run_dir)
-    env = make_env(
-        train_config.scenario,
-        n_agents,
-        episodes,
-        seed=seed,
-        device=train_config.device,
-        continuous_actions=train_config.continuous_actions,
-        max_steps=train_config.max_steps,
-        **train_config.scenario_kwargs,
-    )
-    loaded = load_run(run_dir, env, checkpoint=checkpoint)
-    return record_rollout(loaded.policy, env), loaded
 
 
 def team_size_transfer(
@@ -103,7 +83,9 @@ def team_size_transfer(
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     results, loaded = [], None
     for n_agents in team_sizes:
-        rollout, loaded = _policy_rollout(run_dir, int(n_agents), episodes, seed, checkpoint)
+        rollout, loaded = rollout_run(
+            run_dir, episodes=episodes, n_agents=int(n_agents), checkpoint=checkpoint, seed=seed
+        )
         values = episode_transfer_metrics(rollout)
         row: dict[str, Any] = {
             "n_agents": int(n_agents),
