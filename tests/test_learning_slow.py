@@ -1,0 +1,33 @@
+"""Long learning checks (``pytest -m slow`` / ``make test-slow``); excluded from CI's default run.
+
+They train for real and take minutes to tens of minutes on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from torchrl_cdc.envs import evaluate, make_env
+from torchrl_cdc.training import cli
+
+pytestmark = pytest.mark.slow
+
+
+def random_policy_reward(scenario: str, n_agents: int) -> float:
+    env = make_env(scenario, n_agents, 50, seed=123)
+    return evaluate(lambda td: env.rand_action(td), env, 50)["reward"]["mean"]
+
+
+def test_demo_budget_learns_formation(tmp_path):
+    """The README's demo (300k frames) ends well above the random policy."""
+    report = cli.main(["cdc"], "slow test", ["--preset", "demo", "--out", str(tmp_path / "demo")])
+    random_reward = random_policy_reward("formation", 4)
+    assert report["metrics"]["reward"]["mean"] > 0.5 * random_reward  # rewards are negative
+
+
+def test_formation_success_at_paper_budget(tmp_path):
+    """Issue target: success >= 0.9 on Formation N=4 within 2.5M frames (about 30-90 min)."""
+    report = cli.main(
+        ["cdc"], "slow test", ["--scenario", "formation", "--out", str(tmp_path / "full")]
+    )
+    assert report["metrics"]["success"]["mean"] >= 0.9
