@@ -129,6 +129,14 @@ def test_softmax_and_mean_weights() -> None:
     torch.testing.assert_close(MessageWeighting("mean").weights(s), torch.full((4, 5, 5), 0.2))
 
 
+def test_self_weighting_keeps_only_the_own_message() -> None:
+    s = graph(4)
+    torch.testing.assert_close(MessageWeighting("self").weights(s), torch.eye(5).expand(4, 5, 5))
+    mask = torch.tensor([True, False, True, True, False])
+    expected = torch.diag(mask.float())
+    torch.testing.assert_close(MessageWeighting("self").weights(graph(n=5), mask), expected)
+
+
 def test_knn_picks_the_strongest_neighbours() -> None:
     s = torch.tensor(
         [
@@ -173,9 +181,9 @@ def test_knn_with_fewer_agents_than_k() -> None:
 def test_rows_and_symmetry(weighting: str) -> None:
     weights = MessageWeighting(weighting).weights(graph(8, n=6))
     assert torch.isfinite(weights).all() and (weights >= 0).all()
-    if weighting in ("softmax", "mean", "knn"):
+    if weighting in ("softmax", "mean", "knn", "self"):
         torch.testing.assert_close(weights.sum(-1), torch.ones(8, 6))
-    if weighting in ("heat", "heat_fixed", "mean"):
+    if weighting in ("heat", "heat_fixed", "mean", "self"):
         torch.testing.assert_close(weights, weights.mT)
 
 

@@ -41,6 +41,7 @@ def test_baseline_tiny_run(tmp_path, algorithm, actions):
         ["--weighting", "softmax"],
         ["--weighting", "mean"],
         ["--weighting", "knn"],
+        ["--weighting", "self"],
         ["--weighting", "heat_fixed", "--fixed-time", "2.0"],
         ["--critic", "mlp"],
         ["--delta", "0.01"],

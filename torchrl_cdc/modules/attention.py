@@ -15,11 +15,14 @@ fixed-time variant sit behind the same interface:
 ``"knn"``
     ``1 / k'`` on the ``k'`` strongest neighbours ``v != u`` (largest ``S_uv``), with
     ``k' = min(k, n - 1)``; an agent with no other agent present falls back to its own message.
+``"self"``
+    the identity: each agent keeps only its self message ``c_uu`` (no communication), the
+    reference against which any communication must pay off.
 
 The sum of Eq. 6 runs over all present agents, ``v = u`` included. Absent agents (``mask``
 False) neither send nor receive: their rows and columns of ``W`` are 0, hence their message is 0.
-Only ``heat``, ``heat_fixed`` and ``softmax`` pass gradients to the strengths; ``mean`` and
-``knn`` weights are constants.
+Only ``heat``, ``heat_fixed`` and ``softmax`` pass gradients to the strengths; ``mean``,
+``knn`` and ``self`` weights are constants.
 
 :class:`MessageWeighting` is the plain :class:`torch.nn.Module`;
 :class:`HeatKernelAttention` wraps it as a :class:`tensordict.nn.TensorDictModule` with
@@ -44,7 +47,7 @@ from torchrl_cdc.modules.heat_kernel import (
 
 __all__ = ["WEIGHTINGS", "HeatKernelAttention", "MessageWeighting"]
 
-WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn")
+WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
 
 DEFAULT_IN_KEYS: tuple[NestedKey, NestedKey] = (
     ("agents", "pairwise_message"),
@@ -121,6 +124,9 @@ class MessageWeighting(nn.Module):
         if self.weighting == "mean":
             count = present.sum(-1, keepdim=True).clamp_min(1).unsqueeze(-1)
             return pair.to(strength.dtype) / count
+        if self.weighting == "self":
+            eye = torch.eye(strength.shape[-1], dtype=torch.bool, device=strength.device)
+            return (pair & eye).to(strength.dtype)
         return self._knn(strength.detach(), present, pair)
 
     def forward(
@@ -224,8 +230,8 @@ class HeatKernelAttention(TensorDictModule):
     See :class:`MessageWeighting` for the weightings and their arguments.
 
     Args:
-        weighting: ``"heat"`` (default), ``"heat_fixed"``, ``"softmax"``, ``"mean"`` or
-            ``"knn"``.
+        weighting: ``"heat"`` (default), ``"heat_fixed"``, ``"softmax"``, ``"mean"``, ``"knn"``
+            or ``"self"``.
 
     Keyword Args:
         in_keys: (messages key, strengths key). Defaults to
