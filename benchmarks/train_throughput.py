@@ -19,13 +19,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import write_result  # noqa: E402
 
-from torchrl_cdc.algorithms import CDCConfig, CDCRecipe, OffPolicySchedule  # noqa: E402
+from torchrl_cdc.algorithms import (  # noqa: E402
+    CDCConfig,
+    CDCRecipe,
+    MADDPGConfig,
+    MADDPGRecipe,
+    OffPolicySchedule,
+)
 from torchrl_cdc.training import TrainConfig, Trainer  # noqa: E402
 
 TARGET_FPS_N4 = 2_500
 
 
-def measure(n_agents: int, frames: int, device: str, scenario: str, weighting: str) -> float:
+def measure(
+    n_agents: int, frames: int, device: str, scenario: str, weighting: str, algorithm: str = "cdc"
+) -> float:
     config = TrainConfig(
         scenario=scenario,
         n_agents=n_agents,
@@ -38,13 +46,17 @@ def measure(n_agents: int, frames: int, device: str, scenario: str, weighting: s
         progress_bar=False,
         device=device,
     )
-    algo = CDCConfig(weighting=weighting, schedule=OffPolicySchedule(warmup_frames=2_000))
+    schedule = OffPolicySchedule(warmup_frames=2_000)
+    if algorithm == "cdc":
+        algo, recipe_cls = CDCConfig(weighting=weighting, schedule=schedule), CDCRecipe
+    else:
+        algo, recipe_cls = MADDPGConfig(schedule=schedule), MADDPGRecipe
     with tempfile.TemporaryDirectory() as out:
         trainer = Trainer(
             config,
-            lambda env: CDCRecipe(env, algo, device=device),
+            lambda env: recipe_cls(env, algo, device=device),
             out,
-            algorithm="cdc",
+            algorithm=algorithm,
             algorithm_config=algo.to_dict(),
         )
         report = trainer.train()
@@ -63,17 +75,28 @@ def main() -> None:
     args = parser.parse_args()
     rows = {}
     for n_agents in args.n_agents:
-        runs = [
-            measure(n_agents, args.frames, args.device, args.scenario, args.weighting)
-            for _ in range(args.repeats)
-        ]
+        runs, reference = [], []
+        # Interleaved so both see the same background load; MADDPG (same trainer and schedule,
+        # no communication) is the in-run reference.
+        for _ in range(args.repeats):
+            runs.append(measure(n_agents, args.frames, args.device, args.scenario, args.weighting))
+            reference.append(
+                measure(n_agents, args.frames, args.device, args.scenario, args.weighting, "maddpg")
+            )
+        median = statistics.median(runs)
         rows[f"N={n_agents}"] = {
             "n_agents": n_agents,
-            "median_frames_per_second": statistics.median(runs),
+            "median_frames_per_second": median,
             "runs_frames_per_second": runs,
-            "paper_budget_minutes_at_median": round(2_500_000 / statistics.median(runs) / 60, 1),
+            "maddpg_reference_median_frames_per_second": statistics.median(reference),
+            "ratio_cdc_to_maddpg": round(median / statistics.median(reference), 3),
+            "paper_budget_minutes_at_median": round(2_500_000 / median / 60, 1),
+            "meets_target": median >= TARGET_FPS_N4 if n_agents == 4 else None,
         }
-        print(f"N={n_agents:>2}: median {statistics.median(runs):8.1f} frames/s  runs {runs}")
+        print(
+            f"N={n_agents:>2}: CDC median {median:8.1f} frames/s  runs {runs}; "
+            f"MADDPG reference {statistics.median(reference):8.1f}"
+        )
     path = write_result(
         args.output,
         {
