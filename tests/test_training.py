@@ -129,3 +129,13 @@ def test_evaluate_script_with_another_team_size(tmp_path):
     result = evaluate_script.main([str(out), "--n-agents", "6", "--episodes", "4"])
     assert result["n_agents"] == 6 and result["trained_n_agents"] == 4
     assert set(result["metrics"]) >= {"reward", "success", "time"}
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [["--collector", "multisync", "--collector-workers", "2"], ["--exploration", "ou"]],
+)
+def test_collector_and_exploration_options(tmp_path, flags):
+    out = tmp_path / "options"
+    report = cli.main(["cdc"], "test", tiny(out, "--frames", "1500", *flags))
+    assert report["frames"] >= 1_500 and (out / "eval.json").is_file()

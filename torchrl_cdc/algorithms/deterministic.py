@@ -80,6 +80,10 @@ class DeterministicActorCriticRecipe(OffPolicyRecipe):
             self.collector_policy = TensorDictSequential(actor, self.exploration_module)
 
     def _make_exploration(self, action_spec):
+        # The per-agent spec (N, action) without env batch dims, so the same module serves
+        # collectors whose envs have another batch size (e.g. MultiSyncCollector workers).
+        while action_spec.ndim > 2:
+            action_spec = action_spec[0]
         common = {"spec": action_spec.to(self.device), "action_key": ("agents", "action")}
         steps = max(self.config.sigma_anneal_frames, 1)
         if self.config.exploration == "gaussian":

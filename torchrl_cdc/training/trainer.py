@@ -17,6 +17,7 @@ budget. Episodes in flight when the run was killed are not restored: the envs re
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -127,8 +128,10 @@ class Trainer:
             self._full_config(),
         )
 
-    def _make_env(self, num_envs: int, seed: int) -> EnvBase:
-        return make_env(
+    def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
+        # A partial of a module-level function pickles, so it also serves collector workers.
+        return functools.partial(
+            make_env,
             self.config.scenario,
             self.config.n_agents,
             num_envs,
@@ -138,6 +141,9 @@ class Trainer:
             max_steps=self.config.max_steps,
             **self.config.scenario_kwargs,
         )
+
+    def _make_env(self, num_envs: int, seed: int) -> EnvBase:
+        return self._env_factory(num_envs, seed)()
 
     def _full_config(self) -> dict[str, Any]:
         return {
@@ -158,21 +164,7 @@ class Trainer:
             workers = self.config.collector_workers
             per_worker = max(self.config.num_envs // workers, 1)
             seeds = [self.config.seed + 100 * (i + 1) + self.frames_done for i in range(workers)]
-            factories = [
-                (
-                    lambda s=s: make_env(
-                        self.config.scenario,
-                        self.config.n_agents,
-                        per_worker,
-                        seed=s,
-                        device=self.config.device,
-                        continuous_actions=self.config.continuous_actions,
-                        max_steps=self.config.max_steps,
-                        **self.config.scenario_kwargs,
-                    )
-                )
-                for s in seeds
-            ]
+            factories = [self._env_factory(per_worker, seed) for seed in seeds]
             return MultiSyncCollector(
                 factories,
                 policy,
