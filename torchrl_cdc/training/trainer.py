@@ -211,7 +211,8 @@ class Trainer:
                 if episode_return is not None:
                     recent_returns.append(episode_return)
                 now = time.perf_counter()
-                if now - window_start > 5.0 or self.frames_done >= self.next_eval:
+                last_batch = self.frames_done >= self.config.frames
+                if now - window_start > 5.0 or self.frames_done >= self.next_eval or last_batch:
                     fps = window_frames / max(now - window_start, 1e-9)
                     row = {"phase": "train", "frames": self.frames_done, "train/fps": round(fps, 1)}
                     if recent_returns:
@@ -319,11 +320,12 @@ class Trainer:
         }
         with (self.out_dir / "eval.json").open("w") as handle:
             json.dump(report, handle, indent=2)
-        plot_learning_curve(
-            self.out_dir / "curves.csv",
-            self.out_dir / "learning_curve.png",
-            title=f"{self.algorithm} on {self.config.scenario}, N={self.config.n_agents}",
-        )
+        if (self.out_dir / "curves.csv").exists():
+            plot_learning_curve(
+                self.out_dir / "curves.csv",
+                self.out_dir / "learning_curve.png",
+                title=f"{self.algorithm} on {self.config.scenario}, N={self.config.n_agents}",
+            )
         if (
             self.logger is not None
             and hasattr(self.logger, "experiment")
