@@ -1,4 +1,4 @@
-"""IPPO whose policy communicates through CDC's heat-kernel attention (paper Eqs. 1-8 in PPO).
+"""IPPO whose policy communicates through CDC's heat-kernel attention (paper Eqs. 1-7 in PPO).
 
 A reuse example of :class:`~torchrl_cdc.modules.HeatKernelAttention` outside CDC: the policy of
 :class:`~torchrl_cdc.algorithms.IPPORecipe` (TorchRL's ``IPPOLoss``, GAE, ``ProbabilisticActor``
@@ -9,7 +9,7 @@ with a ``TanhNormal``) with its per-agent MLP replaced by
 2. :class:`~torchrl_cdc.modules.HeatKernelAttention` (Eqs. 3-6): ``m_u = sum_v H_uv c_uv`` with
    ``H`` the stable heat kernel of the strengths;
 3. a per-agent MLP (IPPO's, two hidden layers of 64 with tanh) from ``m_u`` to the action
-   distribution's parameters (``loc``/``scale``, or logits for discrete actions), as Eq. 8
+   distribution's parameters (``loc``/``scale``, or logits for discrete actions), as Eq. 7
    maps ``m_u`` to the action.
 
 Everything else, the critic included (each agent's value from its own observation), is plain

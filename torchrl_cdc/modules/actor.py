@@ -1,10 +1,10 @@
-"""The CDC actor: graph builder, heat-kernel attention and policy head (paper Eqs. 1-8).
+"""The CDC actor: graph builder, heat-kernel attention and policy head (paper Eqs. 1-7).
 
 ``CDCActor`` is a ``TensorDictSequential`` of
 
 1. :class:`~torchrl_cdc.modules.GraphBuilder` (Eqs. 1-2): ``o -> c, s``;
-2. :class:`~torchrl_cdc.modules.HeatKernelAttention` (Eqs. 3-7): ``c, s -> m``;
-3. :class:`~torchrl_cdc.modules.PolicyHead` (Eq. 8): ``m -> a``.
+2. :class:`~torchrl_cdc.modules.HeatKernelAttention` (Eqs. 3-6): ``c, s -> m``;
+3. :class:`~torchrl_cdc.modules.PolicyHead` (Eq. 7): ``m -> a``.
 
 All parameters are shared by the agents and every operation is applied per pair or per agent,
 so the actor runs with any number of agents and is permutation-equivariant.

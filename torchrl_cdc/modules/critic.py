@@ -1,4 +1,4 @@
-"""Centralised critics: the paper's recurrent critic (Eq. 9) and an MLP ablation.
+"""Centralised critics: the paper's recurrent critic (Eq. 8) and an MLP ablation.
 
 ``RecurrentCentralCritic`` treats the agents' ``(o_i, a_i)`` pairs as a sequence,
 ``z_i = LSTM((o_i, a_i) | z_{i-1})``, and reads ``Q = phi_Q(z_N)`` from the last hidden state, so
@@ -81,7 +81,7 @@ class MLPQNetwork(nn.Module):
 
 
 class RecurrentCentralCritic(TensorDictModule):
-    """TensorDictModule of :class:`RecurrentQNetwork` (paper Eq. 9)."""
+    """TensorDictModule of :class:`RecurrentQNetwork` (paper Eq. 8)."""
 
     def __init__(
         self,

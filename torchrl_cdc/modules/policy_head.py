@@ -1,4 +1,4 @@
-"""Action selector ``a_u = phi_p(m_u)`` (paper Eq. 8), shared by all agents.
+"""Action selector ``a_u = phi_p(m_u)`` (paper Eq. 7), shared by all agents.
 
 Continuous actions are deterministic and bounded to the action spec (a scaled ``tanh``); the
 collector adds exploration noise with TorchRL's ``AdditiveGaussianModule`` or

@@ -3,7 +3,7 @@
 * value loss ``(Q(o, a) - y)^2`` with ``y = r + gamma (1 - terminated) Q'(o', mu'(o'))``: the target
   actor recomputes the whole communication graph on ``o'`` and the target critic scores it;
 * actor loss ``-Q(o, mu(o))``: all agents' actions come from one joint forward of the actor, so
-  the gradient reaches the graph builder (Eqs. 1-2) through the heat kernel (Eqs. 3-7).
+  the gradient reaches the graph builder (Eqs. 1-2) through the heat kernel (Eqs. 3-6).
 
 It is TorchRL's :class:`~torchrl.objectives.DDPGLoss` with CDC's defaults: target networks for
 both the actor and the critic, multi-agent keys under the ``"agents"`` group, group-level
