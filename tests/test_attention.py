@@ -21,13 +21,7 @@ from torchrl_cdc.modules import (
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny tensors: one thread is faster, and immune to other processes holding a core."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def graph(*batch: int, n: int = 5, seed: int = 0, dtype=torch.float32) -> torch.Tensor:
