@@ -21,6 +21,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
 
+from torchrl_cdc.objectives.flags import broadcast_root_flags
+
 # What an off-policy update reads; the actor's intermediate outputs (pairwise messages are
 # N x N x F per step) would dominate the buffer's memory.
 TRANSITION_KEYS = (
@@ -34,18 +36,10 @@ TRANSITION_KEYS = (
 
 
 def broadcast_group_flags(batch: TensorDictBase, group: str = "agents") -> TensorDictBase:
-    """Copy the root ``done``/``terminated`` of ``next`` into ``group`` with the reward's shape.
-
-    VMAS writes these flags once per env; TorchRL's losses read them next to the per-agent
-    reward (as in TorchRL's multi-agent examples).
-    """
-    reward_shape = batch.get(("next", group, "reward")).shape
-    for flag in ("done", "terminated"):
-        if (("next", group, flag)) in batch.keys(include_nested=True):
-            continue
-        value = batch.get(("next", flag))
-        batch.set(("next", group, flag), value.unsqueeze(-2).expand(reward_shape))
-    return batch
+    """Copy the root ``done``/``terminated`` of ``next`` into ``group`` (see ``objectives.flags``)."""
+    return broadcast_root_flags(
+        batch, (group, "reward"), {(group, "done"): "done", (group, "terminated"): "terminated"}
+    )
 
 
 class Recipe(abc.ABC):

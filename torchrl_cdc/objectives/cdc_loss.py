@@ -22,6 +22,8 @@ from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DDPGLoss
 
+from torchrl_cdc.objectives.flags import broadcast_root_flags
+
 
 class CDCLoss(DDPGLoss):
     """DDPG loss for a CDC actor and a centralised critic.
@@ -87,19 +89,11 @@ class CDCLoss(DDPGLoss):
         )
 
     def _broadcast_flags(self, tensordict: TensorDictBase) -> TensorDictBase:
-        reward_shape = tensordict.get(("next", *_as_tuple(self.tensor_keys.reward))).shape
-        for group_key, root_key in (
-            (self.tensor_keys.done, "done"),
-            (self.tensor_keys.terminated, "terminated"),
-        ):
-            next_key = ("next", *_as_tuple(group_key))
-            if next_key in tensordict.keys(include_nested=True):
-                continue
-            root_flag = tensordict.get(("next", root_key))
-            while root_flag.ndim < len(reward_shape):
-                root_flag = root_flag.unsqueeze(-2)
-            tensordict.set(next_key, root_flag.expand(reward_shape))
-        return tensordict
+        return broadcast_root_flags(
+            tensordict,
+            self.tensor_keys.reward,
+            {self.tensor_keys.done: "done", self.tensor_keys.terminated: "terminated"},
+        )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         tensordict = self._broadcast_flags(tensordict)
@@ -118,10 +112,6 @@ class CDCLoss(DDPGLoss):
             },
             batch_size=[],
         )
-
-
-def _as_tuple(key: NestedKey) -> tuple[str, ...]:
-    return (key,) if isinstance(key, str) else tuple(key)
 
 
 __all__ = ["CDCLoss"]
