@@ -37,6 +37,8 @@ class CDCConfig(DeterministicActorCriticConfig):
     critic: str = "lstm"
     critic_hidden: int = 64
     shuffle_agents: bool = False
+    directed_messages: bool = False
+    policy_sees_observation: bool = False
 
     def validate(self) -> None:
         super().validate()
@@ -72,6 +74,8 @@ class CDCRecipe(DeterministicActorCriticRecipe):
             hidden_sizes=config.hidden_sizes,
             weighting=config.weighting,
             delta=config.delta,
+            directed_messages=config.directed_messages,
+            policy_sees_observation=config.policy_sees_observation,
             **attention_kwargs,
         ).to(device)
         if config.critic == "lstm":

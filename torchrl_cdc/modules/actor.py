@@ -35,6 +35,9 @@ class CDCActor(TensorDictSequential):
         delta: the stable-time threshold of the heat kernel (paper: 0.05).
         group: the agent group whose keys are read and written.
         write_weights: also write the message weights ``H`` to ``(group, "heat_kernel")``.
+        directed_messages: ``c_uv = phi_c(o_u, o_v)`` with ``u`` the receiver instead of the
+            paper's symmetric ``c_uv = c_vu`` (see :class:`~torchrl_cdc.modules.PairwiseGraph`).
+        policy_sees_observation: ``a_u = phi_p(m_u, o_u)`` instead of Eq. 7's ``phi_p(m_u)``.
         attention_kwargs: extra arguments of :class:`HeatKernelAttention` (``times``, ``p``, ``k``).
     """
 
@@ -50,6 +53,8 @@ class CDCActor(TensorDictSequential):
         group: str = "agents",
         write_weights: bool = False,
         self_loops: bool = False,
+        directed_messages: bool = False,
+        policy_sees_observation: bool = False,
         **attention_kwargs,
     ) -> None:
         keys = _GroupKeys(group)
@@ -58,6 +63,7 @@ class CDCActor(TensorDictSequential):
             message_dim,
             hidden_sizes,
             self_loops=self_loops,
+            directed=directed_messages,
             in_key=keys.observation,
             out_keys=(keys.pairwise_message, keys.connectivity),
         )
@@ -76,6 +82,8 @@ class CDCActor(TensorDictSequential):
             in_key=keys.message,
             action_key=keys.action,
             logits_key=keys.logits,
+            extra_in_keys=(keys.observation,) if policy_sees_observation else (),
+            extra_in_features=observation_dim if policy_sees_observation else 0,
         )
         super().__init__(graph, attention, head)
         self.is_discrete = head.is_discrete

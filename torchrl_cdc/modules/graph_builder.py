@@ -8,6 +8,10 @@ Implements the paper's Eq. 1 and Eq. 2 (Section 3.2):
 Symmetry is exact: ``phi_c`` pools both orderings of the pair at its first hidden layer (see
 :class:`PairwiseGraph`). Self-loops are left out of ``S`` by default (its diagonal is zero), while the self
 message ``c_uu = phi_c(o_u, o_u)`` is still produced, because Eq. 7's sum runs over all ``v``.
+
+``directed=True`` is a variant outside the paper: ``c_uv = phi_c(o_u, o_v)`` with ``u`` the
+receiver, as in a message-passing GNN, so an agent can tell the direction of each sender.
+``S`` is still symmetric (the mean of both directions' strengths).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ class PairwiseGraph(nn.Module):
         hidden_sizes: Sequence[int] = (64, 64),
         activation: type[nn.Module] = nn.ReLU,
         self_loops: bool = False,
+        directed: bool = False,
     ) -> None:
         super().__init__()
         if observation_dim <= 0 or message_dim <= 0:
@@ -50,6 +55,7 @@ class PairwiseGraph(nn.Module):
         self.observation_dim = observation_dim
         self.message_dim = message_dim
         self.self_loops = self_loops
+        self.directed = directed
         first = hidden_sizes[0]
         self.receiver_layer = nn.Linear(observation_dim, first)
         self.sender_layer = nn.Linear(observation_dim, first, bias=False)
@@ -93,6 +99,8 @@ class PairwiseGraph(nn.Module):
                 f"expected observations with last dimension {self.observation_dim}, "
                 f"got shape {tuple(observation.shape)}"
             )
+        if self.directed:
+            return self._directed(observation)
         n_agents = observation.shape[-2]
         rows, cols, position, off_diagonal = self._pair_indices(n_agents, observation.device)
         as_receiver = self.receiver_layer(observation)
@@ -120,6 +128,20 @@ class PairwiseGraph(nn.Module):
         strength = pair_strength.index_select(-1, flat_position).unflatten(-1, (n_agents, n_agents))
         return messages, strength
 
+    def _directed(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # c_uv = phi_c(o_u, o_v) with u the receiver, so c_uv != c_vu; S stays symmetric (the
+        # Laplacian needs it) as the mean of both directions' strengths.
+        hidden = self.first_activation(
+            self.receiver_layer(observation).unsqueeze(-2)
+            + self.sender_layer(observation).unsqueeze(-3)
+        )
+        messages = self.message_net(hidden)
+        directed_strength = torch.sigmoid(self.strength_net(messages)).squeeze(-1)
+        strength = 0.5 * (directed_strength + directed_strength.transpose(-1, -2))
+        if not self.self_loops:
+            strength = strength * (1 - torch.eye(strength.shape[-1], device=strength.device))
+        return messages, strength
+
 
 class GraphBuilder(TensorDictModule):
     """TensorDictModule wrapper of :class:`PairwiseGraph` (paper Eqs. 1-2).
@@ -136,6 +158,7 @@ class GraphBuilder(TensorDictModule):
         *,
         activation: type[nn.Module] = nn.ReLU,
         self_loops: bool = False,
+        directed: bool = False,
         in_key: NestedKey = ("agents", "observation"),
         out_keys: Sequence[NestedKey] = (
             ("agents", "pairwise_message"),
@@ -143,7 +166,9 @@ class GraphBuilder(TensorDictModule):
         ),
     ) -> None:
         super().__init__(
-            PairwiseGraph(observation_dim, message_dim, hidden_sizes, activation, self_loops),
+            PairwiseGraph(
+                observation_dim, message_dim, hidden_sizes, activation, self_loops, directed
+            ),
             in_keys=[in_key],
             out_keys=list(out_keys),
         )

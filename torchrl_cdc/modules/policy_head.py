@@ -85,6 +85,8 @@ class PolicyHead(TensorDictModule):
             ``Bounded`` spec gives continuous actions, a ``OneHot`` (or ``Categorical``) spec
             gives discrete ones. ``Categorical`` specs are not supported: build the env with
             one-hot actions (``categorical_actions=False`` in VMAS) so the critic sees vectors.
+        extra_in_keys, extra_in_features: further inputs concatenated to ``m_u`` (e.g. the
+            agent's own observation, a variant outside the paper's Eq. 7) and their total size.
     """
 
     def __init__(
@@ -97,11 +99,14 @@ class PolicyHead(TensorDictModule):
         in_key: NestedKey = ("agents", "message"),
         action_key: NestedKey = ("agents", "action"),
         logits_key: NestedKey = ("agents", "logits"),
+        extra_in_keys: Sequence[NestedKey] = (),
+        extra_in_features: int = 0,
     ) -> None:
+        in_features = message_dim + extra_in_features
         spec_name = type(action_spec).__name__
         if spec_name in ("OneHot", "OneHotDiscreteTensorSpec"):
             module: nn.Module = DiscreteHead(
-                message_dim, action_spec.shape[-1], hidden_sizes, activation
+                in_features, action_spec.shape[-1], hidden_sizes, activation
             )
             out_keys = [action_key, logits_key]
             is_discrete = True
@@ -111,7 +116,7 @@ class PolicyHead(TensorDictModule):
             while low.ndim > 1:
                 low, high = low[0], high[0]
             module = ContinuousHead(
-                message_dim, action_spec.shape[-1], low, high, hidden_sizes, activation
+                in_features, action_spec.shape[-1], low, high, hidden_sizes, activation
             )
             out_keys = [action_key]
             is_discrete = False
@@ -120,5 +125,18 @@ class PolicyHead(TensorDictModule):
                 f"PolicyHead supports Bounded (continuous) and OneHot (discrete) action specs, got "
                 f"{spec_name}. For VMAS discrete actions pass categorical_actions=False."
             )
-        super().__init__(module, in_keys=[in_key], out_keys=out_keys)
+        if extra_in_keys:
+            module = _Concatenated(module)
+        super().__init__(module, in_keys=[in_key, *extra_in_keys], out_keys=out_keys)
         self.is_discrete = is_discrete
+
+
+class _Concatenated(nn.Module):
+    """Runs ``head`` on its inputs concatenated along the feature dimension."""
+
+    def __init__(self, head: nn.Module) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(self, *inputs: torch.Tensor):
+        return self.head(torch.cat(inputs, dim=-1))
