@@ -37,6 +37,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-knn": ("train_cdc.py", ["--weighting", "knn"]),
     "cdc-self": ("train_cdc.py", ["--weighting", "self"]),
     "cdc-mlp-critic": ("train_cdc.py", ["--critic", "mlp"]),
+    "cdc-directed": ("train_cdc.py", ["--directed-messages"]),
+    "cdc-own-obs": ("train_cdc.py", ["--policy-sees-observation"]),
     **{
         f"cdc-delta{delta}": ("train_cdc.py", ["--delta", str(delta)])
         for delta in (0.01, 0.025, 0.075, 0.1)

@@ -47,6 +47,52 @@ def test_graph_builder_shapes_symmetry_and_range(n_agents):
     assert torch.diagonal(strength, dim1=-2, dim2=-1).abs().max() == 0
 
 
+@pytest.mark.parametrize("n_agents", [1, 3, 4])
+def test_directed_graph_builder_is_directed_with_symmetric_strength(n_agents):
+    torch.manual_seed(0)
+    builder = GraphBuilder(OBS_DIM, message_dim=16, directed=True)
+    td = builder(observations((5,), n_agents))
+    messages = td["agents", "pairwise_message"]
+    strength = td["agents", "connectivity"]
+    assert messages.shape == (5, n_agents, n_agents, 16)
+    torch.testing.assert_close(strength, strength.transpose(-1, -2))
+    assert (strength >= 0).all() and (strength <= 1).all()
+    assert torch.diagonal(strength, dim1=-2, dim2=-1).abs().max() == 0
+    if n_agents > 1:
+        assert not torch.allclose(messages, messages.transpose(-2, -3))
+    # c_uv depends on who receives it: swapping the pair's observations swaps the message.
+    obs = observations((1,), 2)["agents", "observation"]
+    direct = builder.module(obs)[0]
+    swapped = builder.module(obs.flip(-2))[0]
+    torch.testing.assert_close(swapped[0, 0, 1], direct[0, 1, 0])
+
+
+@pytest.mark.parametrize("spec_fn", [continuous_spec, discrete_spec])
+def test_actor_variants_stay_permutation_equivariant_and_use_own_observation(spec_fn):
+    torch.manual_seed(0)
+    actor = CDCActor(
+        OBS_DIM,
+        spec_fn(4),
+        message_dim=16,
+        directed_messages=True,
+        policy_sees_observation=True,
+        weighting="mean",
+    )
+    head = actor[-1]
+    assert ("agents", "observation") in head.in_keys
+    td = observations((3,), 4, seed=2)
+    permutation = torch.tensor([2, 0, 3, 1])
+    permuted = td.clone()
+    permuted["agents", "observation"] = td["agents", "observation"][:, permutation]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        actions = actor(td)["agents", "action"]
+        permuted_actions = actor(permuted)["agents", "action"]
+    torch.testing.assert_close(permuted_actions, actions[:, permutation], atol=1e-5, rtol=1e-4)
+    # The head's first layer takes [m_u, o_u].
+    first = next(m for m in head.modules() if isinstance(m, torch.nn.Linear))
+    assert first.in_features == 16 + OBS_DIM
+
+
 def test_graph_builder_rejects_wrong_observation_size():
     builder = GraphBuilder(OBS_DIM)
     with pytest.raises(ValueError, match="last dimension"):

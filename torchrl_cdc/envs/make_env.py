@@ -7,8 +7,10 @@ scenario classes of this package, with a ``RewardSum`` transform writing
 (``[num_envs, N, 2]`` forces in ``[-1, 1]``, or ``[num_envs, N, 5]`` one-hot over MPE's 5
 discrete actions, the encoding Gumbel-Softmax policies emit),
 ``("agents", "reward")`` ``[num_envs, N, 1]`` (the team reward, equal for all agents),
-``("agents", "info", ...)`` ``[num_envs, N, ...]`` and root ``"done"``/``"terminated"``
-``[num_envs, 1]``. The name ``"simple_spread_v3"`` builds the PettingZoo (mpe2) counterpart of
+``("agents", "info", ...)`` ``[num_envs, N, ...]``, root ``"done"``/``"terminated"``/``"truncated"``
+``[num_envs, 1]`` and ``"step_count"``. The horizon truncates episodes (``truncated``); only a
+task event (``terminate_on_success``) terminates them, so value targets bootstrap through the
+time limit. The name ``"simple_spread_v3"`` builds the PettingZoo (mpe2) counterpart of
 Navigation Control instead, see :mod:`.pettingzoo`.
 """
 
@@ -17,7 +19,7 @@ from __future__ import annotations
 from typing import Any
 
 from torchrl.envs import EnvBase, TransformedEnv, VmasEnv
-from torchrl.envs.transforms import RewardSum
+from torchrl.envs.transforms import Compose, RewardSum, StepCounter
 
 from torchrl_cdc.envs.base import SwarmScenario
 from torchrl_cdc.envs.formation import FormationScenario
@@ -85,19 +87,30 @@ def make_env(
     _check_positive_int("num_envs", num_envs)
     if max_steps is not None:
         _check_positive_int("max_steps", max_steps)
+    # The horizon is a time limit, not a terminal state: VMAS's own ``max_steps`` would set
+    # ``terminated`` at the last step, and TD targets would then stop bootstrapping at a state the
+    # agents cannot tell apart from the others (observations carry no clock). ``StepCounter``
+    # marks it ``truncated`` instead, as MPE's training loops did.
     base = VmasEnv(
         scenario_class(),
         num_envs=num_envs,
         device=device,
         continuous_actions=continuous_actions,
         categorical_actions=False,
-        max_steps=scenario_class.horizon if max_steps is None else max_steps,
+        max_steps=None,
         seed=seed,
         n_agents=n_agents,
         mpe_discrete_actions=not continuous_actions,
         **config,
     )
-    return TransformedEnv(base, RewardSum(in_keys=[base.reward_key], out_keys=[EPISODE_REWARD_KEY]))
+    horizon = scenario_class.horizon if max_steps is None else max_steps
+    return TransformedEnv(
+        base,
+        Compose(
+            StepCounter(max_steps=horizon),
+            RewardSum(in_keys=[base.reward_key], out_keys=[EPISODE_REWARD_KEY]),
+        ),
+    )
 
 
 def scenario_name(env: EnvBase) -> str:
@@ -118,10 +131,10 @@ def episode_horizon(env: EnvBase) -> int:
     """The fixed episode length of an env built by :func:`make_env`."""
     scenario = _swarm_scenario(env)
     if scenario is not None:
-        horizon = _base(env)._env.max_steps
-        if horizon is None:
-            raise ValueError("env has no episode horizon (max_steps=None)")
-        return int(horizon)
+        counter = _step_counter(env)
+        if counter is None or counter.max_steps is None:
+            raise ValueError("env has no episode horizon (no StepCounter with max_steps)")
+        return int(counter.max_steps)
     info = pettingzoo_info(env)
     if info is not None:
         return info.horizon
@@ -138,6 +151,13 @@ def scenario_of(env: EnvBase) -> SwarmScenario:
 
 def _base(env: EnvBase) -> EnvBase:
     return env.base_env if isinstance(env, TransformedEnv) else env
+
+
+def _step_counter(env: EnvBase) -> StepCounter | None:
+    if not isinstance(env, TransformedEnv):
+        return None
+    transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
+    return next((t for t in transforms if isinstance(t, StepCounter)), None)
 
 
 def _swarm_scenario(env: EnvBase) -> SwarmScenario | None:
