@@ -85,8 +85,12 @@ def test_fixed_horizon(name: str) -> None:
     env = make_env(name, 3, 2, seed=0)
     horizon = 25 if name == "navigation" else 50
     assert episode_horizon(env) == horizon
-    done = env.rollout(horizon + 3, break_when_any_done=False)["next", "done"][..., 0]
+    rollout = env.rollout(horizon + 3, break_when_any_done=False)
+    done = rollout["next", "done"][..., 0]
     assert done[:, horizon - 1].all() and not done[:, : horizon - 1].any()
+    # The horizon is a time limit: truncated, never terminated, so TD targets bootstrap.
+    torch.testing.assert_close(rollout["next", "truncated"], rollout["next", "done"])
+    assert not rollout["next", "terminated"].any()
     short = make_env(name, 3, 2, seed=0, max_steps=7)
     assert episode_horizon(short) == 7
     assert short.rollout(20)["next", "done"].shape[1] == 7
@@ -309,6 +313,11 @@ def test_terminate_on_success(name: str) -> None:
     )
     done = rollout["next", "done"][..., 0]
     assert done[:, :-1].any(), "the oracle should succeed before the horizon"
+    # Success is a real terminal state; the time limit is not.
+    terminated = rollout["next", "terminated"][..., 0]
+    truncated = rollout["next", "truncated"][..., 0]
+    assert terminated[:, :-1].any()
+    assert not (terminated & truncated).any()
     metrics = evaluate(oracle_policy(env), env, 8)
     success_metric = "targets_caught" if name == "pack" else "success"
     assert metrics[success_metric]["mean"] >= 0.75

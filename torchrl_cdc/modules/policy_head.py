@@ -21,7 +21,11 @@ from torchrl.modules import MLP
 
 
 class ContinuousHead(nn.Module):
-    """Deterministic bounded action: ``low + (tanh(x) + 1) / 2 * (high - low)``."""
+    """Deterministic bounded action ``low + (tanh(x) + 1) / 2 * (high - low)``, and ``x`` itself.
+
+    ``x`` (the pre-activation) is returned so that a loss can keep it out of ``tanh``'s flat
+    tails, where the actor's gradient vanishes (see ``CDCLoss(action_penalty=...)``).
+    """
 
     def __init__(
         self,
@@ -42,9 +46,10 @@ class ContinuousHead(nn.Module):
         self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32).reshape(-1))
         self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32).reshape(-1))
 
-    def forward(self, message: torch.Tensor) -> torch.Tensor:
-        unit = 0.5 * (torch.tanh(self.net(message)) + 1.0)
-        return self.low + unit * (self.high - self.low)
+    def forward(self, message: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        preactivation = self.net(message)
+        unit = 0.5 * (torch.tanh(preactivation) + 1.0)
+        return self.low + unit * (self.high - self.low), preactivation
 
 
 class DiscreteHead(nn.Module):
@@ -85,6 +90,8 @@ class PolicyHead(TensorDictModule):
             ``Bounded`` spec gives continuous actions, a ``OneHot`` (or ``Categorical``) spec
             gives discrete ones. ``Categorical`` specs are not supported: build the env with
             one-hot actions (``categorical_actions=False`` in VMAS) so the critic sees vectors.
+        logits_key, preactivation_key: where discrete heads write their logits and continuous
+            heads the pre-``tanh`` output.
         extra_in_keys, extra_in_features: further inputs concatenated to ``m_u`` (e.g. the
             agent's own observation, a variant outside the paper's Eq. 7) and their total size.
     """
@@ -99,6 +106,7 @@ class PolicyHead(TensorDictModule):
         in_key: NestedKey = ("agents", "message"),
         action_key: NestedKey = ("agents", "action"),
         logits_key: NestedKey = ("agents", "logits"),
+        preactivation_key: NestedKey = ("agents", "action_preactivation"),
         extra_in_keys: Sequence[NestedKey] = (),
         extra_in_features: int = 0,
     ) -> None:
@@ -118,7 +126,7 @@ class PolicyHead(TensorDictModule):
             module = ContinuousHead(
                 in_features, action_spec.shape[-1], low, high, hidden_sizes, activation
             )
-            out_keys = [action_key]
+            out_keys = [action_key, preactivation_key]
             is_discrete = False
         else:
             raise ValueError(

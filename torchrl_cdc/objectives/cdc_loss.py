@@ -8,7 +8,9 @@
 It is TorchRL's :class:`~torchrl.objectives.DDPGLoss` with CDC's defaults: target networks for
 both the actor and the critic, multi-agent keys under the ``"agents"`` group, group-level
 ``done``/``terminated`` broadcast from the root when the env (VMAS) only writes them there, and
-scalar diagnostics. For discrete actions the actor's straight-through Gumbel-softmax sample is
+scalar diagnostics, and optionally MADDPG's penalty on the actor's pre-activations
+(``action_penalty * mean(x^2)`` added to the actor loss; Lowe et al.'s code uses 1e-3), which keeps
+a ``tanh`` head out of its saturated tails. For discrete actions the actor's straight-through Gumbel-softmax sample is
 what the critic differentiates, as in the paper.
 """
 
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
@@ -34,6 +37,8 @@ class CDCLoss(DDPGLoss):
             :class:`~torchrl_cdc.modules.RecurrentCentralCritic`).
         delay_actor, delay_value: keep target copies (both ``True``, as in DDPG and the paper).
         loss_function: ``"l2"`` (paper), ``"smooth_l1"`` or ``"l1"``.
+        action_penalty: weight of ``mean(x^2)`` over the actor's pre-activations ``x`` in the
+            actor loss (0 disables it).
 
     Use ``loss.make_value_estimator(ValueEstimators.TD0, gamma=0.95)`` (the default estimator is
     TD(0)) and ``SoftUpdate(loss, tau=0.01)`` for the target networks.
@@ -50,12 +55,15 @@ class CDCLoss(DDPGLoss):
                 ``"terminated"`` at the root. Default to ``("agents", "done")`` and
                 ``("agents", "terminated")``.
             priority: where the TD error is written for prioritised replay. Defaults to ``"td_error"``.
+            action_preactivation: the actor's pre-activation penalised by ``action_penalty``
+                (logits for discrete heads). Defaults to ``("agents", "action_preactivation")``.
         """
 
         state_action_value: NestedKey = ("agents", "state_action_value")
         reward: NestedKey = ("agents", "reward")
         done: NestedKey = ("agents", "done")
         terminated: NestedKey = ("agents", "terminated")
+        action_preactivation: NestedKey = ("agents", "action_preactivation")
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -64,6 +72,7 @@ class CDCLoss(DDPGLoss):
         "loss_actor",
         "loss_value",
         "q_mean",
+        "action_preactivation_sq",
         "target_value_mean",
         "td_error",
     ]
@@ -77,7 +86,11 @@ class CDCLoss(DDPGLoss):
         delay_value: bool = True,
         loss_function: str = "l2",
         reduction: str | None = None,
+        action_penalty: float = 0.0,
     ) -> None:
+        if action_penalty < 0:
+            raise ValueError(f"action_penalty must be >= 0, got {action_penalty}")
+        self.action_penalty = float(action_penalty)
         super().__init__(
             actor_network,
             value_network,
@@ -95,15 +108,41 @@ class CDCLoss(DDPGLoss):
             {self.tensor_keys.done: "done", self.tensor_keys.terminated: "terminated"},
         )
 
+    def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        # DDPGLoss.loss_actor, keeping the actor's output for the pre-activation penalty.
+        actor_input = tensordict.select(
+            *self.actor_in_keys, *self.value_exclusive_keys, strict=False
+        ).detach()
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            actor_output = self.actor_network(actor_input)
+        with self._cached_detached_value_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            actor_output = self.value_network(actor_output)
+        loss = -actor_output.get(self.tensor_keys.state_action_value).squeeze(-1)
+        loss = self._reduce_loss(loss, tensordict=tensordict, weights=None)
+        preactivation = actor_output.get(self.tensor_keys.action_preactivation, None)
+        if preactivation is None:
+            if self.action_penalty:
+                raise KeyError(
+                    f"action_penalty needs the actor to write {self.tensor_keys.action_preactivation}"
+                )
+            return loss, {}
+        square = preactivation.pow(2).mean()
+        if self.action_penalty:
+            loss = loss + self.action_penalty * square
+        return loss, {"action_preactivation_sq": square.detach()}
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         tensordict = self._broadcast_flags(tensordict)
         # The actor is differentiated through its exploratory form (Gumbel-softmax for discrete
         # actions); continuous heads are deterministic either way.
         with set_exploration_type(ExplorationType.RANDOM):
             loss_value, value_info = self.loss_value(tensordict)
-            loss_actor, _ = self.loss_actor(tensordict)
+            loss_actor, actor_info = self.loss_actor(tensordict)
         return TensorDict(
             {
+                **actor_info,
                 "loss_actor": loss_actor,
                 "loss_value": loss_value,
                 "q_mean": value_info["pred_value"].mean(),
