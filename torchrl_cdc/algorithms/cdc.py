@@ -4,9 +4,7 @@ Defaults are the paper's (Section 4.2): two hidden layers of 64 units, an LSTM c
 units, Adam with learning rates 1e-4 (actor) and 1e-3 (critic), gamma = 0.95, tau = 0.01, a
 replay buffer of 1e6 transitions, batches of 1024 and one update per 100 new transitions, and
 heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADDPG's penalty of
-1e-3 on the squared pre-activations (Lowe et al.'s code, which the paper's baselines share):
-without it the ``tanh`` head saturates (70% of greedy pre-activations beyond |x| = 2 after 1M
-frames on Formation) and its gradient vanishes.
+1e-3 on the squared pre-activations (see ``DeterministicActorCriticConfig.action_penalty``).
 """
 
 from __future__ import annotations
@@ -20,9 +18,9 @@ from torchrl.envs import EnvBase
 from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticConfig,
     DeterministicActorCriticRecipe,
+    make_ddpg_loss,
 )
 from torchrl_cdc.modules import CDCActor, MLPCentralCritic, RecurrentCentralCritic
-from torchrl_cdc.objectives import CDCLoss
 
 WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
 CRITICS = ("lstm", "mlp")
@@ -40,7 +38,6 @@ class CDCConfig(DeterministicActorCriticConfig):
     critic: str = "lstm"
     critic_hidden: int = 64
     shuffle_agents: bool = False
-    action_penalty: float = 1e-3
     directed_messages: bool = False
     policy_sees_observation: bool = False
 
@@ -50,8 +47,6 @@ class CDCConfig(DeterministicActorCriticConfig):
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
         if self.critic not in CRITICS:
             raise ValueError(f"critic must be one of {CRITICS}, got {self.critic!r}")
-        if self.action_penalty < 0:
-            raise ValueError(f"action_penalty must be >= 0, got {self.action_penalty}")
         if not 0.0 < self.delta < 1.0:
             raise ValueError(f"delta must be in (0, 1), got {self.delta}")
 
@@ -94,7 +89,5 @@ class CDCRecipe(DeterministicActorCriticRecipe):
         else:
             critic = MLPCentralCritic(observation_dim, action_dim, n_agents, config.hidden_sizes)
         self.critic = critic.to(device)
-        loss = CDCLoss(actor, self.critic, action_penalty=config.action_penalty)
-        if actor.is_discrete:
-            loss.set_keys(action_preactivation=("agents", "logits"))
+        loss = make_ddpg_loss(actor, self.critic, config)
         super().__init__(actor, loss, action_spec, actor.is_discrete, config, device)

@@ -17,6 +17,7 @@ from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModu
 from torchrl.objectives import LossModule, SoftUpdate, ValueEstimators
 
 from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule
+from torchrl_cdc.objectives import CDCLoss
 
 EXPLORATIONS = ("gaussian", "ou")
 
@@ -34,6 +35,10 @@ class DeterministicActorCriticConfig:
     sigma_init: float = 0.3
     sigma_end: float = 0.3
     sigma_anneal_frames: int = 1_000_000
+    # Lowe et al.'s MADDPG code penalises the actor's squared pre-activations by 1e-3; without
+    # it the tanh head saturates on Formation (70% of greedy pre-activations beyond |x| = 2
+    # after 1M frames) and the actor's gradient vanishes.
+    action_penalty: float = 1e-3
     schedule: OffPolicySchedule = field(default_factory=OffPolicySchedule)
 
     def validate(self) -> None:
@@ -45,6 +50,20 @@ class DeterministicActorCriticConfig:
             raise ValueError("learning rates must be positive")
         if self.sigma_end > self.sigma_init or self.sigma_end < 0:
             raise ValueError("need 0 <= sigma_end <= sigma_init")
+        if self.action_penalty < 0:
+            raise ValueError(f"action_penalty must be >= 0, got {self.action_penalty}")
+
+
+def make_ddpg_loss(
+    actor: TensorDictModuleBase,
+    critic: TensorDictModuleBase,
+    config: DeterministicActorCriticConfig,
+) -> CDCLoss:
+    """The DDPG loss of the recipes: group keys, target actor and critic, the actor penalty."""
+    loss = CDCLoss(actor, critic, action_penalty=config.action_penalty)
+    if getattr(actor, "is_discrete", False):
+        loss.set_keys(action_preactivation=("agents", "logits"))
+    return loss
 
 
 class DeterministicActorCriticRecipe(OffPolicyRecipe):

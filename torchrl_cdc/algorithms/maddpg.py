@@ -1,9 +1,12 @@
-"""MADDPG baseline (Lowe et al., 2017) from TorchRL's own ``DDPGLoss``.
+"""MADDPG baseline (Lowe et al., 2017) from TorchRL's ``DDPGLoss``.
 
 Decentralised actors (one MLP shared by all agents, two hidden layers of 64, the same
 ``PolicyHead`` as CDC but fed the agent's own observation) and a centralised MLP critic over
 all agents' observations and actions. Discrete actions use the straight-through
-Gumbel-softmax, as in MADDPG. Optimisation, exploration and schedule are CDC's.
+Gumbel-softmax, as in MADDPG. Optimisation, exploration and schedule are CDC's. The loss is
+``CDCLoss``, TorchRL's ``DDPGLoss`` with group keys and the 1e-3 penalty on the actor's squared
+pre-activations that Lowe et al.'s code applies (``--action-penalty 0`` gives plain
+``DDPGLoss``); nothing in it is specific to CDC's actor or critic.
 """
 
 from __future__ import annotations
@@ -13,11 +16,11 @@ from typing import Any
 
 import torch
 from torchrl.envs import EnvBase
-from torchrl.objectives import DDPGLoss
 
 from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticConfig,
     DeterministicActorCriticRecipe,
+    make_ddpg_loss,
 )
 from torchrl_cdc.modules import MLPCentralCritic, PolicyHead
 
@@ -45,11 +48,5 @@ class MADDPGRecipe(DeterministicActorCriticRecipe):
             observation_dim, action_spec, config.hidden_sizes, in_key=("agents", "observation")
         ).to(device)
         critic = MLPCentralCritic(observation_dim, action_dim, n_agents, config.hidden_sizes)
-        loss = DDPGLoss(actor, critic.to(device), delay_actor=True, delay_value=True)
-        loss.set_keys(
-            state_action_value=("agents", "state_action_value"),
-            reward=("agents", "reward"),
-            done=("agents", "done"),
-            terminated=("agents", "terminated"),
-        )
+        loss = make_ddpg_loss(actor, critic.to(device), config)
         super().__init__(actor, loss, action_spec, actor.is_discrete, config, device)
