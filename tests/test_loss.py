@@ -130,3 +130,43 @@ def test_set_keys_renames_inputs():
     batch["next", "agents", "team_reward"] = batch["next", "agents"].pop("reward")
     assert torch.isfinite(loss(batch)["loss_value"])
     assert ("next", "agents", "team_reward") in loss.in_keys
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_action_penalty_adds_mean_squared_preactivation(discrete):
+    torch.manual_seed(0)
+    spec = OneHot(n=5, shape=(N_AGENTS, 5)) if discrete else Bounded(-1.0, 1.0, shape=(N_AGENTS, 2))
+    actor = CDCActor(OBS_DIM, spec, message_dim=16)
+    critic = RecurrentCentralCritic(OBS_DIM, spec.shape[-1])
+    plain = CDCLoss(actor, critic)
+    penalised = CDCLoss(actor, critic, action_penalty=0.5)
+    preactivation_key = ("agents", "logits") if discrete else ("agents", "action_preactivation")
+    for loss in (plain, penalised):
+        loss.set_keys(action_preactivation=preactivation_key)
+    batch = make_batch(discrete)
+    torch.manual_seed(1)  # the same Gumbel noise for both losses
+    plain_out = plain(batch.clone())
+    torch.manual_seed(1)
+    penalised_out = penalised(batch.clone())
+    square = plain_out["action_preactivation_sq"]
+    assert square > 0
+    torch.testing.assert_close(penalised_out["action_preactivation_sq"], square)
+    torch.testing.assert_close(penalised_out["loss_actor"], plain_out["loss_actor"] + 0.5 * square)
+    # The penalised actor loss still back-propagates into the actor.
+    penalised_out["loss_actor"].backward()
+    assert any(
+        p.grad is not None and p.grad.abs().sum() > 0
+        for p in penalised.actor_network_params.flatten_keys().values()
+    )
+
+
+def test_action_penalty_needs_the_preactivation_and_a_non_negative_weight():
+    spec = Bounded(-1.0, 1.0, shape=(N_AGENTS, 2))
+    actor = CDCActor(OBS_DIM, spec, message_dim=16)
+    critic = RecurrentCentralCritic(OBS_DIM, 2)
+    with pytest.raises(ValueError, match="action_penalty"):
+        CDCLoss(actor, critic, action_penalty=-1.0)
+    loss = CDCLoss(actor, critic, action_penalty=1e-3)
+    loss.set_keys(action_preactivation=("agents", "missing"))
+    with pytest.raises(KeyError, match="action_penalty"):
+        loss(make_batch())
