@@ -9,9 +9,9 @@ It is TorchRL's :class:`~torchrl.objectives.DDPGLoss` with CDC's defaults: targe
 both the actor and the critic, multi-agent keys under the ``"agents"`` group, group-level
 ``done``/``terminated`` broadcast from the root when the env (VMAS) only writes them there, and
 scalar diagnostics, and optionally MADDPG's penalty on the actor's pre-activations
-(``action_penalty * mean(x^2)`` added to the actor loss; Lowe et al.'s code uses 1e-3), which keeps
-a ``tanh`` head out of its saturated tails. For discrete actions the actor's straight-through Gumbel-softmax sample is
-what the critic differentiates, as in the paper.
+(``action_penalty * mean(x^2)`` added to the actor loss; Lowe et al.'s code uses 1e-3), which
+keeps a ``tanh`` head out of its saturated tails. For discrete actions the actor's
+straight-through Gumbel-softmax sample is what the critic differentiates, as in the paper.
 """
 
 from __future__ import annotations
