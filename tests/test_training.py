@@ -81,6 +81,21 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
     assert min(steps) > killed["recipe"]["counters"]["updates_done"] - 1_000
 
 
+def test_baseline_resume_reads_its_algorithm_from_the_run(tmp_path, capsys):
+    baselines = ["maddpg", "ippo", "ippo_heat_kernel"]
+    out = tmp_path / "maddpg"
+    with pytest.raises(SystemExit):
+        cli.main(baselines, "test", tiny(out))
+    assert "--algorithm is required" in capsys.readouterr().err
+    cli.main(baselines, "test", ["--algorithm", "maddpg", *tiny(out)])
+    (out / "eval.json").unlink()  # as if it had been killed before the end
+    with pytest.raises(SystemExit):
+        cli.main(baselines, "test", ["--algorithm", "ippo", "--resume", str(out)])
+    assert "does not match" in capsys.readouterr().err
+    report = cli.main(baselines, "test", ["--resume", str(out)])
+    assert report["algorithm"] == "maddpg" and (out / "eval.json").is_file()
+
+
 def test_existing_run_is_not_overwritten(tmp_path):
     out = tmp_path / "run"
     cli.main(["cdc"], "test", tiny(out))

@@ -107,7 +107,8 @@ def _scenario_kwarg(text: str) -> tuple[str, Any]:
 def build_parser(algorithms: list[str], description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=description)
     if len(algorithms) > 1:
-        parser.add_argument("--algorithm", choices=algorithms, required=True)
+        # Required for a new run; a resumed run reads its algorithm from DIR/config.json.
+        parser.add_argument("--algorithm", choices=algorithms)
     parser.add_argument(
         "--out", type=Path, help="run directory (default: runs/<algo>_<task>_N<n>_s<seed>)"
     )
@@ -163,6 +164,8 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
     parser = build_parser(algorithms, description)
     args = parser.parse_args(argv)
     command = shlex.join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
+    if args.resume is None and len(algorithms) > 1 and args.algorithm is None:
+        parser.error(f"--algorithm is required (one of {', '.join(algorithms)})")
     try:
         if args.resume is not None:
             trainer = _resume_trainer(args, command)
@@ -229,6 +232,9 @@ def load_run_configs(run_dir: Path) -> tuple[str, TrainConfig, Any, dict[str, An
 
 def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:
     algorithm, train_config, algo_config, saved = load_run_configs(args.resume)
+    requested = getattr(args, "algorithm", None)
+    if requested is not None and requested != algorithm:
+        raise ValueError(f"--algorithm {requested} does not match the {algorithm} run in {args.resume}")
     spec = ALGORITHMS[algorithm]
     return Trainer(
         train_config,
