@@ -234,7 +234,9 @@ def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:
     algorithm, train_config, algo_config, saved = load_run_configs(args.resume)
     requested = getattr(args, "algorithm", None)
     if requested is not None and requested != algorithm:
-        raise ValueError(f"--algorithm {requested} does not match the {algorithm} run in {args.resume}")
+        raise ValueError(
+            f"--algorithm {requested} does not match the {algorithm} run in {args.resume}"
+        )
     spec = ALGORITHMS[algorithm]
     return Trainer(
         train_config,
