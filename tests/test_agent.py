@@ -33,6 +33,17 @@ def observations(batch: tuple[int, ...], n_agents: int, seed: int = 0) -> Tensor
     return TensorDict({("agents", "observation"): obs}, batch_size=batch)
 
 
+def assert_permutation_equivariant(actor, td: TensorDict, order: list[int]) -> None:
+    """Permuting the agents' observations permutes their greedy actions the same way."""
+    permutation = torch.tensor(order)
+    permuted = td.clone()
+    permuted["agents", "observation"] = td["agents", "observation"][:, permutation]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        actions = actor(td)["agents", "action"]
+        permuted_actions = actor(permuted)["agents", "action"]
+    torch.testing.assert_close(permuted_actions, actions[:, permutation], atol=1e-5, rtol=1e-4)
+
+
 @pytest.mark.parametrize("n_agents", [1, 3, 4, 10])
 def test_graph_builder_shapes_symmetry_and_range(n_agents):
     builder = GraphBuilder(OBS_DIM, message_dim=16)
@@ -80,14 +91,7 @@ def test_actor_variants_stay_permutation_equivariant_and_use_own_observation(spe
     )
     head = actor[-1]
     assert ("agents", "observation") in head.in_keys
-    td = observations((3,), 4, seed=2)
-    permutation = torch.tensor([2, 0, 3, 1])
-    permuted = td.clone()
-    permuted["agents", "observation"] = td["agents", "observation"][:, permutation]
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        actions = actor(td)["agents", "action"]
-        permuted_actions = actor(permuted)["agents", "action"]
-    torch.testing.assert_close(permuted_actions, actions[:, permutation], atol=1e-5, rtol=1e-4)
+    assert_permutation_equivariant(actor, observations((3,), 4, seed=2), [2, 0, 3, 1])
     # The head's first layer takes [m_u, o_u].
     first = next(m for m in head.modules() if isinstance(m, torch.nn.Linear))
     assert first.in_features == 16 + OBS_DIM
@@ -119,14 +123,7 @@ def test_actor_shapes_for_any_team_size(spec_fn, n_agents):
 def test_actor_is_permutation_equivariant(spec_fn):
     torch.manual_seed(0)
     actor = CDCActor(OBS_DIM, spec_fn(5), message_dim=16)
-    td = observations((3,), 5, seed=1)
-    permutation = torch.tensor([3, 0, 4, 1, 2])
-    permuted = td.clone()
-    permuted["agents", "observation"] = td["agents", "observation"][:, permutation]
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        actions = actor(td)["agents", "action"]
-        permuted_actions = actor(permuted)["agents", "action"]
-    torch.testing.assert_close(permuted_actions, actions[:, permutation], atol=1e-5, rtol=1e-4)
+    assert_permutation_equivariant(actor, observations((3,), 5, seed=1), [3, 0, 4, 1, 2])
 
 
 def test_discrete_head_is_greedy_when_deterministic_and_samples_otherwise():
