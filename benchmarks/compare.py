@@ -52,8 +52,14 @@ def default_frames(scenario: str, n_agents: int) -> int:
     return 2_500_000 if n_agents <= BASIC_SIZE[scenario] else 1_500_000
 
 
-def run_name(variant: str, scenario: str, n_agents: int, seed: int) -> str:
-    return f"{variant}_{scenario}_N{n_agents}_s{seed}"
+def run_name(
+    variant: str, scenario: str, n_agents: int, seed: int, frames: int | None = None
+) -> str:
+    """``cdc_formation_N4_s0``; a budget other than the protocol's is part of the name."""
+    name = f"{variant}_{scenario}_N{n_agents}_s{seed}"
+    if frames is not None and frames != default_frames(scenario, n_agents):
+        name += f"_f{frames}"
+    return name
 
 
 def recorded() -> set[str]:
@@ -70,10 +76,16 @@ def run_one(
     frames: int,
     runs_dir: Path,
     extra: list[str],
+    extend: bool = False,
 ) -> dict:
     script, flags = VARIANTS[variant]
-    name = run_name(variant, scenario, n_agents, seed)
+    name = run_name(variant, scenario, n_agents, seed, frames)
     out = runs_dir / name
+    extended_from = None
+    if extend and not out.exists():
+        extended_from = _start_from_shorter_run(
+            runs_dir / run_name(variant, scenario, n_agents, seed), out, frames
+        )
     command = [
         sys.executable,
         str(ROOT / "examples" / script),
@@ -91,6 +103,7 @@ def run_one(
     ]
     if (out / "checkpoints" / "last.pt").exists() and not (out / "eval.json").exists():
         command = [sys.executable, str(ROOT / "examples" / script), "--resume", str(out)]
+        command += ["--frames", str(frames), "--no-progress-bar"]
     else:
         command += ["--out", str(out)]
     start = time.time()
@@ -116,6 +129,18 @@ def run_one(
         "code_version": report["code_version"],
         "metrics": report["metrics"],
         "primary_metric": report["primary_metric"],
+        "protocol_budget": frames == default_frames(scenario, n_agents),
+        "extended_from": extended_from,
+        "reproduce": shlex.join(
+            [
+                "python",
+                "benchmarks/compare.py",
+                *("--algorithms", variant, "--scenarios", scenario),
+                *("--n-agents", str(n_agents), "--seeds", str(seed), "--frames", str(frames)),
+                *(["--extend"] if extended_from else []),
+                *(["--", *extra] if extra else []),
+            ]
+        ),
         "command": shlex.join(
             [
                 "python",
@@ -126,6 +151,25 @@ def run_one(
             ]
         ),
     }
+
+
+def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None:
+    """Copy a finished run with a smaller budget to ``out``, to be resumed up to ``frames``.
+
+    Nothing in the recipes depends on the total budget (constant exploration noise, no learning
+    rate schedule), so continuing a finished run is the same experiment as a longer one, at the
+    cost of only the extra frames. The shorter run is left untouched.
+    """
+    report_path = shorter / "eval.json"
+    if not report_path.is_file() or not (shorter / "checkpoints" / "last.pt").is_file():
+        return None
+    done = json.loads(report_path.read_text())["frames"]
+    if done >= frames:
+        return None
+    shutil.copytree(shorter, out)
+    (out / "eval.json").unlink()
+    print(f"{out.name}: continuing {shorter.name} from {done:,} to {frames:,} frames")
+    return shorter.name
 
 
 def main() -> None:
@@ -147,6 +191,12 @@ def main() -> None:
     )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--frames", type=int, default=None, help="override the protocol's budget")
+    parser.add_argument(
+        "--extend",
+        action="store_true",
+        help="with --frames above the protocol's: continue the finished protocol-budget run "
+        "of the same variant, task, size and seed instead of starting from scratch",
+    )
     parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs" / "compare")
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
@@ -159,17 +209,19 @@ def main() -> None:
         for n_agents in sizes:
             for variant in args.algorithms:
                 for seed in args.seeds:
-                    if run_name(variant, scenario, n_agents, seed) not in done:
-                        pending.append((variant, scenario, n_agents, seed))
+                    frames = args.frames or default_frames(scenario, n_agents)
+                    if run_name(variant, scenario, n_agents, seed, frames) not in done:
+                        pending.append((variant, scenario, n_agents, seed, frames))
     print(f"{len(pending)} pending runs")
-    for variant, scenario, n_agents, seed in pending:
-        print(" ", run_name(variant, scenario, n_agents, seed))
+    for variant, scenario, n_agents, seed, frames in pending:
+        print(" ", run_name(variant, scenario, n_agents, seed, frames))
     if args.dry_run:
         return
     RESULTS.mkdir(parents=True, exist_ok=True)
-    for variant, scenario, n_agents, seed in pending:
-        frames = args.frames or default_frames(scenario, n_agents)
-        record = run_one(variant, scenario, n_agents, seed, frames, args.runs_dir, extra)
+    for variant, scenario, n_agents, seed, frames in pending:
+        record = run_one(
+            variant, scenario, n_agents, seed, frames, args.runs_dir, extra, extend=args.extend
+        )
         with RECORDS.open("a") as handle:
             handle.write(json.dumps(record) + "\n")
         print(

@@ -96,6 +96,29 @@ def test_baseline_resume_reads_its_algorithm_from_the_run(tmp_path, capsys):
     assert report["algorithm"] == "maddpg" and (out / "eval.json").is_file()
 
 
+def test_resume_with_more_frames_extends_a_finished_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    (out / "eval.json").unlink()
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", ["--resume", str(out), "--seed", "7", "--lr-actor", "0.1"])
+    error = capsys.readouterr().err
+    assert "--lr-actor, --seed" in error and "config.json" in error
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", ["--resume", str(out), "--frames", "1000"])
+    assert "already trained" in capsys.readouterr().err
+
+    report = cli.main(["cdc"], "test", ["--resume", str(out), "--frames", "4500"])
+    assert report["frames"] == 4_500
+    config = json.loads((out / "config.json").read_text())
+    assert config["train"]["frames"] == 4_500
+    (change,) = config["budget_changes"]
+    assert change["from_frames"] == 3_000 and change["to_frames"] == 4_500
+    assert change["at_frames"] == 3_000 and change["code_version"]["commit"]
+    final = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert final["recipe"]["counters"]["frames_seen"] == 4_500
+
+
 def test_existing_run_is_not_overwritten(tmp_path):
     out = tmp_path / "run"
     cli.main(["cdc"], "test", tiny(out))

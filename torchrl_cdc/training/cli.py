@@ -40,6 +40,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 _SKIPPED = {"scenario_kwargs"}
+# What ``--resume`` may change: a longer budget and where the run reports. Anything else would
+# silently make the resumed run a different experiment from the one its config.json records.
+RESUME_OVERRIDES = ("frames", "logger", "wandb_project", "progress_bar")
 
 
 def _flag(name: str) -> str:
@@ -237,6 +240,22 @@ def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:
         raise ValueError(
             f"--algorithm {requested} does not match the {algorithm} run in {args.resume}"
         )
+    given = {
+        name
+        for name, value in vars(args).items()
+        if value not in (None, []) and name not in ("resume", "algorithm")
+    }
+    refused = sorted(given - set(RESUME_OVERRIDES))
+    if refused:
+        raise ValueError(
+            "--resume continues the run with the configuration saved in its config.json; it "
+            f"can change only {', '.join(_flag(n) for n in RESUME_OVERRIDES)}, not "
+            f"{', '.join(_flag(n) for n in refused)}"
+        )
+    for name in RESUME_OVERRIDES:
+        if getattr(args, name, None) is not None:
+            setattr(train_config, name, getattr(args, name))
+    train_config.validate()
     spec = ALGORITHMS[algorithm]
     return Trainer(
         train_config,

@@ -117,6 +117,7 @@ class Trainer:
         self.train_seconds = 0.0
         if resume:
             self._restore()
+            self._record_budget_change()
         else:
             self._write_config()
         self.curves = CurveWriter(self.out_dir / "curves.csv")
@@ -286,6 +287,28 @@ class Trainer:
         buffer_path = self.checkpoint_dir / "replay_buffer.pt"
         if isinstance(self.recipe, OffPolicyRecipe) and buffer_path.is_file():
             load_replay_buffer(self.recipe.replay_buffer, buffer_path)
+
+    def _record_budget_change(self) -> None:
+        """A resume with a new ``frames`` extends the run; config.json keeps the history."""
+        if self.frames_done > self.config.frames:
+            raise ValueError(
+                f"--frames {self.config.frames:,} is below the {self.frames_done:,} frames "
+                f"{self.out_dir} has already trained"
+            )
+        config_path = self.out_dir / "config.json"
+        saved = json.loads(config_path.read_text())
+        if saved["train"]["frames"] == self.config.frames:
+            return
+        saved.setdefault("budget_changes", []).append(
+            {
+                "at_frames": self.frames_done,
+                "from_frames": saved["train"]["frames"],
+                "to_frames": self.config.frames,
+                "code_version": code_version(),
+            }
+        )
+        saved["train"]["frames"] = self.config.frames
+        config_path.write_text(json.dumps(saved, indent=2, default=str))
 
     # ---------------------------------------------------------------- finish
     def _finish(self) -> dict[str, Any]:
