@@ -255,7 +255,6 @@ def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:
     for name in RESUME_OVERRIDES:
         if getattr(args, name, None) is not None:
             setattr(train_config, name, getattr(args, name))
-    train_config.validate()
     spec = ALGORITHMS[algorithm]
     return Trainer(
         train_config,
