@@ -29,7 +29,47 @@ PAPER_CDC = {
     ("formation", 4): "reward −4.22 ± 1.46, time 11.82 ± 5.49, success 0.99 ± 0.12",
     ("line", 4): "success 0.98 (paper Table 1)",
     ("formation", 10): "reward −7.51 ± 1.06, time 15.21 ± 9.23, success 0.99 ± 0.1",
+    ("line", 10): "reward −7.96 ± 1.19, time 15.06 ± 12.02, success 0.91 ± 0.29",
+    ("pack", 4): "reward 369.5 ± 463.92, distance 1.09 ± 0.1, targets caught 0.96 ± 0.93 "
+    "(on the paper's own scale, not comparable with ours)",
+    ("pack", 8): "reward 58.03 ± 279.05, distance 1.12 ± 0.14, targets caught 0.35 ± 0.56",
+    ("navigation", 10): "reward −102.68 ± 10.1, collisions 9.03 ± 9.36, distance 3.06 ± 0.4",
 }
+PAPER_MADDPG = {
+    ("navigation", 3): "reward −45.23 ± 6.59",
+    ("formation", 4): "reward −19.86 ± 6.04, success 0",
+    ("line", 4): "reward −18.75 ± 2.32, success 0.08 ± 0.27",
+    ("pack", 4): "targets caught 0.2 ± 0.13",
+    ("navigation", 10): "reward −112.17 ± 13.23",
+    ("formation", 10): "reward −20.65 ± 7.11, success 0",
+    ("line", 10): "reward −12.69 ± 2.11, success 0.04 ± 0.21",
+    ("pack", 8): "targets caught 0.0 ± 0.05",
+}
+PRIMARY_METRIC = {
+    "navigation": "reward",
+    "formation": "success",
+    "line": "success",
+    "pack": "targets_caught",
+}
+BASELINES = ("maddpg", "ippo")
+# The paper's ablations (its Fig. 7 and the delta sweep of its Table 5) on Formation, N = 4.
+ABLATIONS = (
+    "cdc-softmax",
+    "cdc-mean",
+    "cdc-knn",
+    "cdc-mlp-critic",
+    "cdc-delta0.01",
+    "cdc-delta0.025",
+    "cdc-delta0.075",
+    "cdc-delta0.1",
+)
+SUCCESS_TARGETS = {
+    ("formation", 4): 0.95,
+    ("line", 4): 0.95,
+    ("formation", 10): 0.9,
+    ("line", 10): 0.9,
+}
+PROTOCOL_SEEDS = 3
 
 
 def load_records() -> list[dict]:
@@ -61,6 +101,94 @@ def row_label(record: dict) -> str:
     if record.get("protocol_budget", True):
         return record["variant"]
     return f"{record['variant']} ({record['frames']:,} frames)"
+
+
+def metric_values(runs: list[dict], metric: str) -> list[float]:
+    return [run["metrics"][metric]["mean"] for run in runs if metric in run["metrics"]]
+
+
+def protocol_runs(records: list[dict]) -> dict[tuple[str, int, str], list[dict]]:
+    """Runs at the protocol's budget, by (task, team size, variant)."""
+    runs: dict[tuple[str, int, str], list[dict]] = defaultdict(list)
+    for record in records:
+        if record.get("protocol_budget", True):
+            runs[(record["scenario"], record["n_agents"], record["variant"])].append(record)
+    return runs
+
+
+def describe(runs: list[dict], metric: str) -> str:
+    seeds = len(runs)
+    note = "" if seeds >= PROTOCOL_SEEDS else f", {seeds} of {PROTOCOL_SEEDS} seeds"
+    return f"{mean_std(metric_values(runs, metric))}{note}"
+
+
+def target_lines(records: list[dict]) -> list[str]:
+    """Issue #7's targets, judged from the protocol-budget records alone.
+
+    A verdict over fewer than the protocol's seeds is marked provisional.
+    """
+    runs = protocol_runs(records)
+    lines = ["## Targets (protocol budget only)", ""]
+
+    def verdict(holds: bool, complete: bool) -> str:
+        word = "holds" if holds else "does not hold"
+        return word if complete else f"{word} (provisional)"
+
+    lines.append("- CDC success rate ≥ 0.95 with N = 4 and ≥ 0.9 with N = 10:")
+    for (task, n_agents), threshold in sorted(SUCCESS_TARGETS.items()):
+        cdc = runs.get((task, n_agents, "cdc"), [])
+        if not cdc:
+            lines.append(f"  - {task}, N = {n_agents}: no CDC run yet.")
+            continue
+        mean = statistics.fmean(metric_values(cdc, "success"))
+        complete = len(cdc) >= PROTOCOL_SEEDS
+        lines.append(
+            f"  - {task}, N = {n_agents}: {verdict(mean >= threshold, complete)}; "
+            f"success {describe(cdc, 'success')} against {threshold}."
+        )
+    lines.append("- CDC ahead of MADDPG and IPPO on each task's primary metric:")
+    for task, n_agents in sorted({(t, n) for t, n, _ in runs}):
+        metric = PRIMARY_METRIC[task]
+        cdc = runs.get((task, n_agents, "cdc"), [])
+        missing = [name for name in ("cdc", *BASELINES) if not runs.get((task, n_agents, name))]
+        if missing:
+            lines.append(
+                f"  - {task}, N = {n_agents}: cannot be judged, no {', '.join(missing)} run."
+            )
+            continue
+        cdc_mean = statistics.fmean(metric_values(cdc, metric))
+        others = {name: runs[(task, n_agents, name)] for name in BASELINES}
+        holds = all(cdc_mean > statistics.fmean(metric_values(r, metric)) for r in others.values())
+        complete = all(len(r) >= PROTOCOL_SEEDS for r in [cdc, *others.values()])
+        against = "; ".join(f"{name} {describe(r, metric)}" for name, r in others.items())
+        lines.append(
+            f"  - {task}, N = {n_agents} ({metric}): {verdict(holds, complete)}; "
+            f"cdc {describe(cdc, metric)}; {against}."
+        )
+    lines.append(
+        "- The heat kernel ahead of every ablation on Formation, N = 4 (success, on the seeds "
+        "both have run):"
+    )
+    for name in ABLATIONS:
+        ablation = runs.get(("formation", 4, name), [])
+        seeds = {run["seed"] for run in ablation}
+        cdc = [run for run in runs.get(("formation", 4, "cdc"), []) if run["seed"] in seeds]
+        if not cdc:
+            lines.append(f"  - {name}: no run yet.")
+            continue
+        ablation = [run for run in ablation if run["seed"] in {r["seed"] for r in cdc}]
+        holds = statistics.fmean(metric_values(cdc, "success")) > statistics.fmean(
+            metric_values(ablation, "success")
+        )
+        complete = len(cdc) >= PROTOCOL_SEEDS and len(ablation) >= PROTOCOL_SEEDS
+        lines.append(
+            f"  - {name}, seeds {sorted(seeds)}: {verdict(holds, complete)}; "
+            f"cdc {mean_std(metric_values(cdc, 'success'))} "
+            f"(reward {mean_std(metric_values(cdc, 'reward'))}), "
+            f"{name} {mean_std(metric_values(ablation, 'success'))} "
+            f"(reward {mean_std(metric_values(ablation, 'reward'))})."
+        )
+    return lines + [""]
 
 
 def plot_curves(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> str | None:
@@ -117,20 +245,21 @@ def main() -> None:
         "for the basic sizes, 1.5M for the scalable ones) is named in the row.",
         "",
     ]
+    if records:
+        lines += target_lines(records)
     for (task, n_agents), by_variant in sorted(groups.items()):
         metrics = METRIC_ORDER[task]
         lines += [f"## {task.capitalize()} Control, N = {n_agents}", ""]
         if (task, n_agents) in PAPER_CDC:
             lines += [f"Paper, CDC: {PAPER_CDC[(task, n_agents)]}.", ""]
+        if (task, n_agents) in PAPER_MADDPG:
+            lines += [f"Paper, MADDPG: {PAPER_MADDPG[(task, n_agents)]}.", ""]
         lines += [
             "| algorithm | seeds | frames | " + " | ".join(metrics) + " |",
             "|---|---|---|" + "---|" * len(metrics),
         ]
         for variant, runs in sorted(by_variant.items()):
-            cells = [
-                mean_std([run["metrics"][m]["mean"] for run in runs if m in run["metrics"]])
-                for m in metrics
-            ]
+            cells = [mean_std(metric_values(runs, m)) for m in metrics]
             frames = sorted({run["frames"] for run in runs})
             lines.append(
                 f"| {variant} | {len(runs)} | {', '.join(f'{f:,}' for f in frames)} | "

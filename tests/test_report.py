@@ -57,3 +57,55 @@ def test_rows_by_variant_and_budget(tmp_path):
     commands = "\n".join(lines)
     assert "compare.py --algorithms maddpg --scenarios formation --n-agents 4 --seeds 0" in commands
     assert "compare.py --frames 3500000 --extend" in commands
+
+
+def write_records(results: Path, records: list[dict]) -> list[str]:
+    (results / "runs.jsonl").write_text("\n".join(json.dumps(r) for r in records) + "\n")
+    report = load_report(results)
+    report.main()
+    return (results / "README.md").read_text().splitlines()
+
+
+def target_line(lines: list[str], start: str) -> str:
+    matches = [line for line in lines if line.strip().startswith(start)]
+    assert len(matches) == 1, (start, matches)
+    return matches[0]
+
+
+def test_targets_judged_from_protocol_runs_only(tmp_path):
+    cdc = [record("cdc", seed, success) for seed, success in enumerate((0.9, 1.0, 0.98))]
+    baselines = [record(name, seed, 0.0) for name in ("maddpg", "ippo") for seed in range(3)]
+    extended = record("cdc", 0, 0.0, frames=3_500_000, protocol_budget=False)
+    lines = write_records(tmp_path, [*cdc, *baselines, extended])
+    success = target_line(lines, "- formation, N = 4: holds;")
+    assert "0.96 ± 0.04 against 0.95" in success
+    ahead = target_line(lines, "- formation, N = 4 (success): holds;")
+    assert "provisional" not in ahead
+    assert "line, N = 4: no CDC run yet." in "\n".join(lines)
+
+
+def test_targets_fail_and_stay_provisional_with_few_seeds(tmp_path):
+    records = [
+        record("cdc", 0, 0.1),
+        record("cdc", 1, 0.5),
+        record("maddpg", 0, 0.2),
+        record("ippo", 0, 0.0),
+        record("cdc-mean", 0, 0.3),
+    ]
+    lines = write_records(tmp_path, records)
+    assert "does not hold (provisional); success 0.30 ± 0.20, 2 of 3 seeds" in target_line(
+        lines, "- formation, N = 4: "
+    )
+    ahead = target_line(lines, "- formation, N = 4 (success): ")
+    assert "holds (provisional)" in ahead and "does not" not in ahead
+    # The ablation is compared with the heat kernel on the seeds both have: seed 0 only.
+    ablation = target_line(lines, "- cdc-mean, seeds [0]: ")
+    assert "does not hold (provisional); cdc 0.10" in ablation
+    assert target_line(lines, "- cdc-knn: ") == "  - cdc-knn: no run yet."
+
+
+def test_target_cannot_be_judged_without_baselines(tmp_path):
+    pack = record("cdc", 0, 0.0)
+    pack.update(scenario="pack", run="cdc_pack_N4_s0", metrics={"targets_caught": {"mean": 5.0}})
+    lines = write_records(tmp_path, [pack])
+    assert "pack, N = 4: cannot be judged, no maddpg, ippo run." in "\n".join(lines)
