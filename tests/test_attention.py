@@ -13,7 +13,7 @@ from torchrl_cdc.modules import (
     WEIGHTINGS,
     HeatKernelAttention,
     MessageWeighting,
-    heat_kernel,
+    fixed_time_heat_kernel,
     normalized_laplacian,
     stable_heat_kernel,
 )
@@ -114,7 +114,7 @@ def test_heat_and_heat_fixed_weights() -> None:
     )
     expected = torch.matrix_exp(-2.5 * normalized_laplacian(s))
     torch.testing.assert_close(MessageWeighting("heat_fixed", p=2.5).weights(s), expected)
-    torch.testing.assert_close(heat_kernel(s, 2.5), expected)
+    torch.testing.assert_close(fixed_time_heat_kernel(s, 2.5), expected)
 
 
 def test_softmax_and_mean_weights() -> None:

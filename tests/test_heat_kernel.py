@@ -7,7 +7,7 @@ import torch
 
 from torchrl_cdc.modules import (
     default_times,
-    heat_kernel,
+    fixed_time_heat_kernel,
     normalized_laplacian,
     stable_heat_kernel,
 )
@@ -309,7 +309,7 @@ def test_gradcheck_heat_kernel_at_fixed_time(n: int) -> None:
     random = random_graph(1, n, n, seed=15).requires_grad_(True)
     uniform = torch.full((1, n, n), 0.5, dtype=F64, requires_grad=True)
     for strength in (random, uniform):
-        assert torch.autograd.gradcheck(lambda s: heat_kernel(s, 0.7), (strength,))
+        assert torch.autograd.gradcheck(lambda s: fixed_time_heat_kernel(s, 0.7), (strength,))
 
 
 def test_gradient_matches_reference_through_near_equal_eigenvalues() -> None:
@@ -355,13 +355,13 @@ def test_double_backward_is_refused() -> None:
 def test_heat_kernel_at_fixed_and_per_graph_times() -> None:
     strength = random_graph(3, 5, 5, seed=21)
     laplacian = reference_laplacian(strength)
-    assert_close(heat_kernel(strength, 1.3), torch.matrix_exp(-1.3 * laplacian))
+    assert_close(fixed_time_heat_kernel(strength, 1.3), torch.matrix_exp(-1.3 * laplacian))
     p = torch.tensor([0.2, 1.0, 7.5], dtype=F64)
     expected = torch.matrix_exp(-p[:, None, None] * laplacian)
-    assert_close(heat_kernel(strength, p[:, None, None]), expected)
-    assert_close(heat_kernel(strength, 0.0), torch.eye(5, dtype=F64).expand(3, 5, 5))
+    assert_close(fixed_time_heat_kernel(strength, p[:, None, None]), expected)
+    assert_close(fixed_time_heat_kernel(strength, 0.0), torch.eye(5, dtype=F64).expand(3, 5, 5))
     mask = torch.tensor([True, False, True, True, False])
-    masked = heat_kernel(strength, 1.3, mask=mask)
+    masked = fixed_time_heat_kernel(strength, 1.3, mask=mask)
     sub = strength[:, mask][:, :, mask]
     assert_close(masked[:, mask][:, :, mask], torch.matrix_exp(-1.3 * reference_laplacian(sub)))
     assert (masked[:, ~mask] == 0).all() and (masked[:, :, ~mask] == 0).all()
@@ -397,4 +397,15 @@ def test_invalid_inputs_raise() -> None:
     with pytest.raises(ValueError, match="times"):
         stable_heat_kernel(torch.rand(3, 3), times=torch.tensor([0.1]))
     with pytest.raises(ValueError, match="non-negative"):
-        heat_kernel(torch.rand(3, 3), -1.0)
+        fixed_time_heat_kernel(torch.rand(3, 3), -1.0)
+
+
+def test_submodule_is_reachable_by_its_dotted_name():
+    # The package once re-exported a function named like this submodule, so the dotted import
+    # gave the function.
+    import inspect
+
+    import torchrl_cdc.modules.heat_kernel as heat_kernel_module
+
+    assert inspect.ismodule(heat_kernel_module)
+    assert heat_kernel_module.stable_heat_kernel is stable_heat_kernel

@@ -11,7 +11,7 @@ from torchrl_cdc.modules.critic import (
 from torchrl_cdc.modules.graph_builder import GraphBuilder, PairwiseGraph
 from torchrl_cdc.modules.heat_kernel import (
     default_times,
-    heat_kernel,
+    fixed_time_heat_kernel,
     normalized_laplacian,
     stable_heat_kernel,
 )
@@ -22,7 +22,7 @@ __all__ = [
     "HeatKernelAttention",
     "MessageWeighting",
     "default_times",
-    "heat_kernel",
+    "fixed_time_heat_kernel",
     "normalized_laplacian",
     "stable_heat_kernel",
     "CDCActor",

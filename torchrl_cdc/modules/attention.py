@@ -41,7 +41,7 @@ from torch import Tensor, nn
 from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
     _as_times,
-    heat_kernel,
+    fixed_time_heat_kernel,
     stable_heat_kernel,
 )
 
@@ -115,7 +115,7 @@ class MessageWeighting(nn.Module):
         if self.weighting == "heat":
             return stable_heat_kernel(strength, times=self.times, delta=self.delta, mask=mask)
         if self.weighting == "heat_fixed":
-            return heat_kernel(strength, self.p, mask=mask)
+            return fixed_time_heat_kernel(strength, self.p, mask=mask)
         present = self._present(strength, mask)
         pair = present.unsqueeze(-1) & present.unsqueeze(-2)
         if self.weighting == "softmax":

@@ -63,7 +63,7 @@ from torch import Tensor
 __all__ = [
     "DEFAULT_DELTA",
     "default_times",
-    "heat_kernel",
+    "fixed_time_heat_kernel",
     "normalized_laplacian",
     "stable_heat_kernel",
 ]
@@ -468,7 +468,9 @@ def stable_heat_kernel(
     return _zero_absent(heat, mask).to(strength.dtype)
 
 
-def heat_kernel(strength: Tensor, p: float | Tensor, mask: Tensor | None = None) -> Tensor:
+def fixed_time_heat_kernel(
+    strength: Tensor, p: float | Tensor, mask: Tensor | None = None
+) -> Tensor:
     """Heat kernel ``H(p) = expm(-p L)`` at a given diffusion time (Eq. 4).
 
     Args:
