@@ -39,6 +39,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-mlp-critic": ("train_cdc.py", ["--critic", "mlp"]),
     "cdc-directed": ("train_cdc.py", ["--directed-messages"]),
     "cdc-own-obs": ("train_cdc.py", ["--policy-sees-observation"]),
+    "cdc-integer-times": ("train_cdc.py", ["--time-step", "1.0"]),
     **{
         f"cdc-delta{delta}": ("train_cdc.py", ["--delta", str(delta)])
         for delta in (0.01, 0.025, 0.075, 0.1)

@@ -45,6 +45,7 @@ def test_baseline_tiny_run(tmp_path, algorithm, actions):
         ["--weighting", "heat_fixed", "--fixed-time", "2.0"],
         ["--critic", "mlp"],
         ["--delta", "0.01"],
+        ["--time-step", "1.0"],
     ],
 )
 def test_cdc_ablation_switches(tmp_path, flags):
@@ -54,3 +55,18 @@ def test_cdc_ablation_switches(tmp_path, flags):
     name = flags[0].lstrip("-").replace("-", "_")
     expected = type(config[name])(flags[1])
     assert config[name] == expected
+
+
+def test_time_step_sets_the_actors_search_grid():
+    import torch
+
+    from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
+    from torchrl_cdc.envs import make_env
+
+    env = make_env("formation", 3, 2, seed=0)
+    recipe = CDCRecipe(env, CDCConfig(time_step=1.0))
+    grids = [buffer for name, buffer in recipe.actor.named_buffers() if name.endswith("times")]
+    assert len(grids) == 1
+    torch.testing.assert_close(grids[0], torch.arange(1.0, 301.0, dtype=grids[0].dtype))
+    with pytest.raises(ValueError, match="time_step must be positive"):
+        CDCConfig(time_step=0.0).validate()

@@ -409,3 +409,11 @@ def test_submodule_is_reachable_by_its_dotted_name():
 
     assert inspect.ismodule(heat_kernel_module)
     assert heat_kernel_module.stable_heat_kernel is stable_heat_kernel
+
+
+def test_default_times_spacing_and_bad_grids():
+    assert_close(default_times(step=1.0, num_times=3), torch.tensor([1.0, 2.0, 3.0], dtype=F64))
+    with pytest.raises(ValueError, match="step must be positive"):
+        default_times(step=-1.0)
+    with pytest.raises(ValueError, match="at least 2"):
+        default_times(num_times=1)

@@ -20,7 +20,12 @@ from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticRecipe,
     make_ddpg_loss,
 )
-from torchrl_cdc.modules import CDCActor, MLPCentralCritic, RecurrentCentralCritic
+from torchrl_cdc.modules import (
+    CDCActor,
+    MLPCentralCritic,
+    RecurrentCentralCritic,
+    default_times,
+)
 
 WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
 CRITICS = ("lstm", "mlp")
@@ -34,6 +39,10 @@ class CDCConfig(DeterministicActorCriticConfig):
     hidden_sizes: tuple[int, ...] = (64, 64)
     weighting: str = "heat"
     delta: float = 0.05
+    # Spacing of the P = 300 diffusion times searched for the stable time (Eq. 5). The paper
+    # gives P but not the spacing: 0.05 searches p in (0, 15]; 1.0 reads its "p = 1 to P" as
+    # integer times, which reach the stationary kernel on a connected graph.
+    time_step: float = 0.05
     fixed_time: float = 1.0
     critic: str = "lstm"
     critic_hidden: int = 64
@@ -49,6 +58,8 @@ class CDCConfig(DeterministicActorCriticConfig):
             raise ValueError(f"critic must be one of {CRITICS}, got {self.critic!r}")
         if not 0.0 < self.delta < 1.0:
             raise ValueError(f"delta must be in (0, 1), got {self.delta}")
+        if not self.time_step > 0.0:
+            raise ValueError(f"time_step must be positive, got {self.time_step}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -68,6 +79,8 @@ class CDCRecipe(DeterministicActorCriticRecipe):
         attention_kwargs: dict[str, Any] = {}
         if config.weighting == "heat_fixed":
             attention_kwargs["p"] = config.fixed_time
+        if config.weighting == "heat":
+            attention_kwargs["times"] = default_times(step=config.time_step)
         actor = CDCActor(
             observation_dim,
             action_spec,

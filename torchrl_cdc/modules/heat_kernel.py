@@ -99,11 +99,22 @@ def _block_size(per_graph: int, device: torch.device, batch: int) -> int:
 
 
 def default_times(
-    dtype: torch.dtype = torch.float64, device: torch.device | str | None = None
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+    *,
+    step: float = _DEFAULT_TIME_STEP,
+    num_times: int = _DEFAULT_NUM_TIMES,
 ) -> Tensor:
-    """The default diffusion-time grid: P = 300 points 0.05, 0.10, ..., 15.0."""
-    steps = torch.arange(1, _DEFAULT_NUM_TIMES + 1, dtype=torch.float64, device=device)
-    return (steps * _DEFAULT_TIME_STEP).to(dtype)
+    """The uniform diffusion-time grid ``step, 2 step, ..., num_times * step``.
+
+    The default is P = 300 points 0.05, 0.10, ..., 15.0; ``step=1.0`` gives 1, 2, ..., 300.
+    """
+    if not step > 0:
+        raise ValueError(f"step must be positive, got {step}")
+    if num_times < 2:
+        raise ValueError(f"the search needs at least 2 times, got num_times={num_times}")
+    steps = torch.arange(1, num_times + 1, dtype=torch.float64, device=device)
+    return (steps * step).to(dtype)
 
 
 def _check_strength(strength: Tensor, mask: Tensor | None) -> None:
