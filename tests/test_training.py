@@ -177,3 +177,21 @@ def test_collector_and_exploration_options(tmp_path, flags):
     out = tmp_path / "options"
     report = cli.main(["cdc"], "test", tiny(out, "--frames", "1500", *flags))
     assert report["frames"] >= 1_500 and (out / "eval.json").is_file()
+
+
+def test_multisync_workers_get_the_weights_after_each_update(tmp_path, monkeypatch):
+    from torchrl.collectors import MultiSyncCollector
+
+    calls = []
+    original = MultiSyncCollector.update_policy_weights_
+
+    def counting(self, *args, **kwargs):
+        calls.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(MultiSyncCollector, "update_policy_weights_", counting)
+    out = tmp_path / "multisync"
+    flags = ["--frames", "2000", "--collector", "multisync", "--collector-workers", "2"]
+    config = cli.main(["cdc"], "test", tiny(out, *flags))
+    assert config["frames"] >= 2_000
+    assert len(calls) >= 1

@@ -205,6 +205,10 @@ class Trainer:
                 frames = batch.numel()
                 info = self.recipe.learn(batch)
                 self.recipe.after_collection(frames)
+                if info and self.config.collector == "multisync":
+                    # Workers only see weights in place under torchrl's non-atomic default,
+                    # which its v0.16 changes; an explicit sync is right under both.
+                    collector.update_policy_weights_()
                 self.frames_done += frames
                 window_frames += frames
                 self.train_seconds += time.perf_counter() - batch_start
