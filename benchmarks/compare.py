@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,7 +80,12 @@ def run_one(
     runs_dir: Path,
     extra: list[str],
     extend: bool = False,
+    threads: int | None = None,
 ) -> dict:
+    """Train (or resume) one run to ``frames`` unless it has finished, and return its record.
+
+    ``threads`` caps the run's torch/OpenMP threads (``OMP_NUM_THREADS``), for parallel jobs.
+    """
     script, flags = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
     out = runs_dir / name
@@ -109,7 +116,10 @@ def run_one(
         command += ["--out", str(out)]
     start = time.time()
     if not (out / "eval.json").exists():
-        subprocess.run(command, check=True, cwd=ROOT)
+        environment = dict(os.environ)
+        if threads is not None:
+            environment["OMP_NUM_THREADS"] = str(threads)
+        subprocess.run(command, check=True, cwd=ROOT, env=environment)
     report = json.loads((out / "eval.json").read_text())
     saved = RESULTS / "runs" / name
     saved.mkdir(parents=True, exist_ok=True)
@@ -199,6 +209,12 @@ def main() -> None:
         "of the same variant, task, size and seed instead of starting from scratch",
     )
     parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs" / "compare")
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="runs trained at once; each then gets OMP_NUM_THREADS = CPU count // jobs",
+    )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
     args = parser.parse_args()
@@ -218,16 +234,46 @@ def main() -> None:
         print(" ", run_name(variant, scenario, n_agents, seed, frames))
     if args.dry_run:
         return
+    failed = run_pending(pending, args.runs_dir, extra, args.extend, args.jobs)
+    if failed:
+        raise SystemExit(f"{len(failed)} runs failed (rerun to resume them): {', '.join(failed)}")
+
+
+def run_pending(
+    pending: list[tuple[str, str, int, int, int]],
+    runs_dir: Path,
+    extra: list[str],
+    extend: bool,
+    jobs: int,
+) -> list[str]:
+    """Train the pending runs, ``jobs`` at a time; return the names of those that failed.
+
+    Only this thread appends to ``runs.jsonl``, one line per finished run, so parallel jobs
+    never interleave records. A failed run is reported and the others go on.
+    """
+    if jobs < 1:
+        raise SystemExit(f"--jobs must be at least 1, got {jobs}")
     RESULTS.mkdir(parents=True, exist_ok=True)
-    for variant, scenario, n_agents, seed, frames in pending:
-        record = run_one(
-            variant, scenario, n_agents, seed, frames, args.runs_dir, extra, extend=args.extend
-        )
-        with RECORDS.open("a") as handle:
-            handle.write(json.dumps(record) + "\n")
-        print(
-            f"{record['run']}: {record['primary_metric']} = {record['metrics'][record['primary_metric']]}"
-        )
+    threads = max((os.cpu_count() or 1) // jobs, 1) if jobs > 1 else None
+    failed: list[str] = []
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = {
+            pool.submit(run_one, *run, runs_dir, extra, extend=extend, threads=threads): run
+            for run in pending
+        }
+        for future in as_completed(futures):
+            name = run_name(*futures[future])
+            try:
+                record = future.result()
+            except subprocess.CalledProcessError as error:
+                print(f"{name}: failed with exit status {error.returncode}")
+                failed.append(name)
+                continue
+            with RECORDS.open("a") as handle:
+                handle.write(json.dumps(record) + "\n")
+            metric = record["primary_metric"]
+            print(f"{name}: {metric} = {record['metrics'][metric]}")
+    return failed
 
 
 if __name__ == "__main__":

@@ -46,3 +46,48 @@ def test_extend_needs_a_finished_run_with_fewer_frames(tmp_path):
     assert compare._start_from_shorter_run(tmp_path / "done", tmp_path / "a", 2_000_000) is None
     assert compare._start_from_shorter_run(tmp_path / "missing", tmp_path / "b", 3_000_000) is None
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_parallel_jobs_write_one_record_per_finished_run_and_report_failures(tmp_path, monkeypatch):
+    import subprocess
+    import threading
+
+    compare = load_compare()
+    compare.RESULTS, compare.RECORDS = tmp_path, tmp_path / "runs.jsonl"
+    seen_threads, running, peak = [], [0], [0]
+    lock = threading.Lock()
+    release = threading.Barrier(2, timeout=10)
+
+    def fake_run_one(variant, scenario, n_agents, seed, frames, runs_dir, extra, **options):
+        with lock:
+            running[0] += 1
+            peak[0] = max(peak[0], running[0])
+        seen_threads.append(options["threads"])
+        if seed < 2:
+            release.wait()  # the first two runs are in flight together
+        with lock:
+            running[0] -= 1
+        if seed == 1:
+            raise subprocess.CalledProcessError(3, ["train"])
+        name = compare.run_name(variant, scenario, n_agents, seed, frames)
+        return {"run": name, "primary_metric": "success", "metrics": {"success": 1.0}}
+
+    monkeypatch.setattr(compare, "run_one", fake_run_one)
+    monkeypatch.setattr(compare.os, "cpu_count", lambda: 8)
+    pending = [("cdc", "formation", 4, seed, 2_500_000) for seed in range(3)]
+    failed = compare.run_pending(pending, tmp_path, [], extend=False, jobs=2)
+    assert failed == ["cdc_formation_N4_s1"]
+    assert peak[0] == 2 and seen_threads == [4, 4, 4]
+    lines = compare.RECORDS.read_text().splitlines()
+    assert sorted(json.loads(line)["run"] for line in lines) == [
+        "cdc_formation_N4_s0",
+        "cdc_formation_N4_s2",
+    ]
+
+
+def test_jobs_must_be_positive(tmp_path):
+    import pytest
+
+    compare = load_compare()
+    with pytest.raises(SystemExit, match="at least 1"):
+        compare.run_pending([], tmp_path, [], extend=False, jobs=0)
