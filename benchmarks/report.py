@@ -118,7 +118,7 @@ def protocol_runs(records: list[dict]) -> dict[tuple[str, int, str], list[dict]]
 
 def describe(runs: list[dict], metric: str) -> str:
     seeds = len(runs)
-    note = "" if seeds >= PROTOCOL_SEEDS else f", {seeds} of {PROTOCOL_SEEDS} seeds"
+    note = "" if seeds >= PROTOCOL_SEEDS else f" ({seeds} of {PROTOCOL_SEEDS} seeds)"
     return f"{mean_std(metric_values(runs, metric))}{note}"
 
 
@@ -161,9 +161,16 @@ def target_lines(records: list[dict]) -> list[str]:
         holds = all(cdc_mean > statistics.fmean(metric_values(r, metric)) for r in others.values())
         complete = all(len(r) >= PROTOCOL_SEEDS for r in [cdc, *others.values()])
         against = "; ".join(f"{name} {describe(r, metric)}" for name, r in others.items())
+        secondary = ""
+        if metric != "reward":
+            rewards = ", ".join(
+                f"{name} {mean_std(metric_values(r, 'reward'))}"
+                for name, r in {"cdc": cdc, **others}.items()
+            )
+            secondary = f" Reward: {rewards}."
         lines.append(
             f"  - {task}, N = {n_agents} ({metric}): {verdict(holds, complete)}; "
-            f"cdc {describe(cdc, metric)}; {against}."
+            f"cdc {describe(cdc, metric)}; {against}.{secondary}"
         )
     lines.append(
         "- The heat kernel ahead of every ablation on Formation, N = 4 (success, on the seeds "

@@ -93,11 +93,12 @@ def test_targets_fail_and_stay_provisional_with_few_seeds(tmp_path):
         record("cdc-mean", 0, 0.3),
     ]
     lines = write_records(tmp_path, records)
-    assert "does not hold (provisional); success 0.30 ± 0.20, 2 of 3 seeds" in target_line(
+    assert "does not hold (provisional); success 0.30 ± 0.20 (2 of 3 seeds)" in target_line(
         lines, "- formation, N = 4: "
     )
     ahead = target_line(lines, "- formation, N = 4 (success): ")
     assert "holds (provisional)" in ahead and "does not" not in ahead
+    assert ahead.endswith("Reward: cdc -5.50 ± 0.50, maddpg -5.00, ippo -5.00.")
     # The ablation is compared with the heat kernel on the seeds both have: seed 0 only.
     ablation = target_line(lines, "- cdc-mean, seeds [0]: ")
     assert "does not hold (provisional); cdc 0.10" in ablation
