@@ -107,6 +107,10 @@ def metric_values(runs: list[dict], metric: str) -> list[float]:
     return [run["metrics"][metric]["mean"] for run in runs if metric in run["metrics"]]
 
 
+def mean_of(runs: list[dict], metric: str) -> float:
+    return statistics.fmean(metric_values(runs, metric))
+
+
 def protocol_runs(records: list[dict]) -> dict[tuple[str, int, str], list[dict]]:
     """Runs at the protocol's budget, by (task, team size, variant)."""
     runs: dict[tuple[str, int, str], list[dict]] = defaultdict(list)
@@ -140,7 +144,7 @@ def target_lines(records: list[dict]) -> list[str]:
         if not cdc:
             lines.append(f"  - {task}, N = {n_agents}: no CDC run yet.")
             continue
-        mean = statistics.fmean(metric_values(cdc, "success"))
+        mean = mean_of(cdc, "success")
         complete = len(cdc) >= PROTOCOL_SEEDS
         lines.append(
             f"  - {task}, N = {n_agents}: {verdict(mean >= threshold, complete)}; "
@@ -156,9 +160,9 @@ def target_lines(records: list[dict]) -> list[str]:
                 f"  - {task}, N = {n_agents}: cannot be judged, no {', '.join(missing)} run."
             )
             continue
-        cdc_mean = statistics.fmean(metric_values(cdc, metric))
+        cdc_mean = mean_of(cdc, metric)
         others = {name: runs[(task, n_agents, name)] for name in BASELINES}
-        holds = all(cdc_mean > statistics.fmean(metric_values(r, metric)) for r in others.values())
+        holds = all(cdc_mean > mean_of(r, metric) for r in others.values())
         complete = all(len(r) >= PROTOCOL_SEEDS for r in [cdc, *others.values()])
         against = "; ".join(f"{name} {describe(r, metric)}" for name, r in others.items())
         secondary = ""
@@ -178,15 +182,14 @@ def target_lines(records: list[dict]) -> list[str]:
     )
     for name in ABLATIONS:
         ablation = runs.get(("formation", 4, name), [])
-        seeds = {run["seed"] for run in ablation}
-        cdc = [run for run in runs.get(("formation", 4, "cdc"), []) if run["seed"] in seeds]
-        if not cdc:
+        cdc = runs.get(("formation", 4, "cdc"), [])
+        seeds = {run["seed"] for run in ablation} & {run["seed"] for run in cdc}
+        if not seeds:
             lines.append(f"  - {name}: no run yet.")
             continue
-        ablation = [run for run in ablation if run["seed"] in {r["seed"] for r in cdc}]
-        holds = statistics.fmean(metric_values(cdc, "success")) > statistics.fmean(
-            metric_values(ablation, "success")
-        )
+        cdc = [run for run in cdc if run["seed"] in seeds]
+        ablation = [run for run in ablation if run["seed"] in seeds]
+        holds = mean_of(cdc, "success") > mean_of(ablation, "success")
         complete = len(cdc) >= PROTOCOL_SEEDS and len(ablation) >= PROTOCOL_SEEDS
         lines.append(
             f"  - {name}, seeds {sorted(seeds)}: {verdict(holds, complete)}; "
