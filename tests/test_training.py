@@ -195,3 +195,19 @@ def test_multisync_workers_get_the_weights_after_each_update(tmp_path, monkeypat
     config = cli.main(["cdc"], "test", tiny(out, *flags))
     assert config["frames"] >= 2_000
     assert len(calls) >= 1
+
+
+@pytest.mark.parametrize(
+    "text, value",
+    [
+        ("collisions=false", False),
+        ("collisions=False", False),
+        ("radius=0.5", 0.5),
+        ("shape=[1, 2]", [1, 2]),
+        ("name=ring", "ring"),
+    ],
+)
+def test_scenario_kwargs_accept_json_and_python_literals(text, value):
+    key, parsed = cli._scenario_kwarg(text)
+    assert key == text.split("=")[0]
+    assert parsed == value and type(parsed) is type(value)

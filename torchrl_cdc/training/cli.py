@@ -7,6 +7,7 @@ nested ``schedule``) becomes a ``--flag`` whose default is the paper's value.
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import json
 import shlex
@@ -101,9 +102,15 @@ def _scenario_kwarg(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
     key, value = text.split("=", 1)
+    # JSON first (``false``, ``[1, 2]``), then Python literals (``False``, ``None``), since users
+    # write both; anything else stays a string for the scenario's own validation to judge.
     try:
         return key, json.loads(value)
     except json.JSONDecodeError:
+        pass
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
         return key, value
 
 
