@@ -42,6 +42,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-directed": ("train_cdc.py", ["--directed-messages"]),
     "cdc-own-obs": ("train_cdc.py", ["--policy-sees-observation"]),
     "cdc-integer-times": ("train_cdc.py", ["--time-step", "1.0"]),
+    # A probe, not a paper ablation: Formation and Line without agent-agent collisions.
+    "cdc-no-collisions": ("train_cdc.py", ["--scenario-kwarg", "collisions=False"]),
     **{
         f"cdc-delta{delta}": ("train_cdc.py", ["--delta", str(delta)])
         for delta in (0.01, 0.025, 0.075, 0.1)
