@@ -8,6 +8,11 @@ and the exact command) and copies its ``eval.json``, ``curves.csv`` and ``learni
 to ``benchmarks/results/runs/<run name>/``. The paper's protocol: 3 seeds; basic sizes at 2.5M
 frames, scalable sizes at 1.5M.
 
+Several ``compare.py`` processes may share a runs directory (say, one per core or machine on
+a shared disk): each run is claimed with a ``<run name>.lock`` file there, so two processes
+never train the same run, and a run another process has recorded meanwhile is not recorded
+twice. A lock left by a process that died on this host is taken over.
+
     python benchmarks/compare.py --algorithms cdc maddpg ippo --scenarios formation --n-agents 4
     python benchmarks/compare.py --algorithms cdc-softmax cdc-mean cdc-knn cdc-mlp-critic
 """
@@ -19,10 +24,13 @@ import json
 import os
 import shlex
 import shutil
+import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,6 +81,48 @@ def recorded() -> set[str]:
     return {json.loads(line)["run"] for line in RECORDS.read_text().splitlines() if line.strip()}
 
 
+class RunClaimed(RuntimeError):
+    """Another live process is training this run."""
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextmanager
+def claim(runs_dir: Path, name: str) -> Iterator[None]:
+    """Hold ``runs_dir/<name>.lock`` while training ``name``; raise :class:`RunClaimed` if taken."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    lock = runs_dir / f"{name}.lock"
+    owner = f"{socket.gethostname()} {os.getpid()}"
+    for _attempt in range(2):
+        try:
+            descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            host, _, pid = lock.read_text().partition(" ")
+            if host == socket.gethostname() and pid.isdigit() and not _process_alive(int(pid)):
+                lock.unlink(missing_ok=True)  # left by a process that died
+                continue
+            raise RunClaimed(
+                f"{name} is being trained by {host} (pid {pid}); remove {lock} if it is not"
+            ) from None
+        with os.fdopen(descriptor, "w") as handle:
+            handle.write(owner)
+        break
+    else:
+        raise RunClaimed(f"{name}: could not take over the stale lock {lock}")
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
 def run_one(
     variant: str,
     scenario: str,
@@ -86,8 +136,30 @@ def run_one(
 ) -> dict:
     """Train (or resume) one run to ``frames`` unless it has finished, and return its record.
 
-    ``threads`` caps the run's torch/OpenMP threads (``OMP_NUM_THREADS``), for parallel jobs.
+    Returns ``None`` when another process recorded the run meanwhile, and raises
+    :class:`RunClaimed` while another process trains it. ``threads`` caps the run's torch/OpenMP
+    threads (``OMP_NUM_THREADS``), for parallel jobs.
     """
+    name = run_name(variant, scenario, n_agents, seed, frames)
+    with claim(runs_dir, name):
+        if name in recorded():
+            return None
+        return _train_and_record(
+            variant, scenario, n_agents, seed, frames, runs_dir, extra, extend, threads
+        )
+
+
+def _train_and_record(
+    variant: str,
+    scenario: str,
+    n_agents: int,
+    seed: int,
+    frames: int,
+    runs_dir: Path,
+    extra: list[str],
+    extend: bool,
+    threads: int | None,
+) -> dict:
     script, flags = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
     out = runs_dir / name
@@ -270,6 +342,12 @@ def run_pending(
             except subprocess.CalledProcessError as error:
                 print(f"{name}: failed with exit status {error.returncode}")
                 failed.append(name)
+                continue
+            except RunClaimed as claimed:
+                print(f"skipped: {claimed}")
+                continue
+            if record is None:
+                print(f"{name}: already recorded by another process")
                 continue
             with RECORDS.open("a") as handle:
                 handle.write(json.dumps(record) + "\n")

@@ -91,3 +91,41 @@ def test_jobs_must_be_positive(tmp_path):
     compare = load_compare()
     with pytest.raises(SystemExit, match="at least 1"):
         compare.run_pending([], tmp_path, [], extend=False, jobs=0)
+
+
+def test_a_run_claimed_by_a_live_process_is_skipped_and_a_dead_ones_lock_taken_over(tmp_path):
+    import os
+    import socket
+    import subprocess
+
+    import pytest
+
+    compare = load_compare()
+    lock = tmp_path / "cdc_formation_N4_s0.lock"
+    lock.write_text(f"{socket.gethostname()} {os.getpid()}")
+    with pytest.raises(compare.RunClaimed, match="being trained"):
+        with compare.claim(tmp_path, "cdc_formation_N4_s0"):
+            pass
+    assert lock.exists()
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    lock.write_text(f"{socket.gethostname()} {dead.pid}")
+    with compare.claim(tmp_path, "cdc_formation_N4_s0"):
+        assert lock.read_text() == f"{socket.gethostname()} {os.getpid()}"
+    assert not lock.exists()
+
+
+def test_a_run_recorded_by_another_process_is_not_recorded_twice(tmp_path, monkeypatch):
+    compare = load_compare()
+    compare.RESULTS, compare.RECORDS = tmp_path, tmp_path / "runs.jsonl"
+    compare.RECORDS.write_text(json.dumps({"run": "cdc_formation_N4_s0"}) + "\n")
+
+    def must_not_train(*args, **kwargs):
+        raise AssertionError("trained a run that was already recorded")
+
+    monkeypatch.setattr(compare, "_train_and_record", must_not_train)
+    pending = [("cdc", "formation", 4, 0, 2_500_000)]
+    assert compare.run_pending(pending, tmp_path / "runs", [], extend=False, jobs=1) == []
+    assert len(compare.RECORDS.read_text().splitlines()) == 1
+    assert not (tmp_path / "runs" / "cdc_formation_N4_s0.lock").exists()
