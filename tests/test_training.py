@@ -211,3 +211,30 @@ def test_scenario_kwargs_accept_json_and_python_literals(text, value):
     key, parsed = cli._scenario_kwarg(text)
     assert key == text.split("=")[0]
     assert parsed == value and type(parsed) is type(value)
+
+
+def test_code_version_is_dirty_for_changed_code_but_not_for_new_results(tmp_path):
+    import subprocess
+
+    from torchrl_cdc.training.trainer import code_version
+
+    def git(*args):
+        subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+            cwd=tmp_path,
+            check=True,
+            capture_output=True,
+        )
+
+    results = tmp_path / "benchmarks" / "results"
+    results.mkdir(parents=True)
+    (results / "runs.jsonl").write_text("")
+    (tmp_path / "module.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "start")
+    (results / "runs.jsonl").write_text('{"run": "another"}\n')
+    clean = code_version(tmp_path)
+    assert len(clean["commit"]) == 40 and clean["dirty"] is False
+    (tmp_path / "module.py").write_text("x = 2\n")
+    assert code_version(tmp_path)["dirty"] is True

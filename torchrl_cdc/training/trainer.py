@@ -51,15 +51,21 @@ RecipeFactory = Callable[[EnvBase], Recipe]
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 
-def code_version() -> dict[str, Any]:
-    root = Path(__file__).resolve().parents[2]
+# Results written by the benchmarks are data, not code: a run that finishes while another run
+# has just appended to runs.jsonl was still produced by clean code.
+_NOT_CODE = ":(exclude)benchmarks/results"
+
+
+def code_version(root: Path | None = None) -> dict[str, Any]:
+    """The package version, git commit, and whether tracked code differs from that commit."""
+    root = root or Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = bool(
             subprocess.run(
-                ["git", "status", "--porcelain", "--untracked-files=no"],
+                ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", _NOT_CODE],
                 cwd=root,
                 capture_output=True,
                 text=True,
