@@ -97,6 +97,20 @@ def reproduce_command(record: dict) -> str:
     )
 
 
+def provenance(record: dict) -> str:
+    """The commit a run finished at, and the one it started at when a resume changed it."""
+    finished = record["code_version"]
+    text = f"commit {finished['commit'][:10]}"
+    config_path = RESULTS / "runs" / record["run"] / "config.json"
+    if config_path.is_file():
+        started = json.loads(config_path.read_text()).get("code_version", {})
+        if started.get("commit") and started["commit"] != finished["commit"]:
+            text = f"started at commit {started['commit'][:10]}, finished at {text}"
+    if finished.get("dirty"):
+        text += " with uncommitted changes"
+    return text
+
+
 def row_label(record: dict) -> str:
     if record.get("protocol_budget", True):
         return record["variant"]
@@ -254,6 +268,10 @@ def main() -> None:
         "a row with one seed shows its mean only. A budget other than the protocol's (2.5M frames",
         "for the basic sizes, 1.5M for the scalable ones) is named in the row.",
         "",
+        "Each run's commands name the commit it finished at (and the one it started at, if a",
+        "resume changed it). Runs finished before commit 78bc004 count a `runs.jsonl` that other",
+        "runs had just appended to as uncommitted changes, so for them that flag says little.",
+        "",
     ]
     if records:
         lines += target_lines(records)
@@ -282,9 +300,8 @@ def main() -> None:
         lines += ["", "<details><summary>Commands</summary>", ""]
         for _variant, runs in sorted(by_variant.items()):
             for run in sorted(runs, key=lambda r: r["seed"]):
-                commit = run["code_version"]["commit"][:10]
                 lines.append(
-                    f"- `{reproduce_command(run)}` (commit {commit}; ran `{run['command']}`)"
+                    f"- `{reproduce_command(run)}` ({provenance(run)}; ran `{run['command']}`)"
                 )
         lines += ["", "</details>", ""]
     if not groups:

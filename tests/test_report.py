@@ -110,3 +110,14 @@ def test_target_cannot_be_judged_without_baselines(tmp_path):
     pack.update(scenario="pack", run="cdc_pack_N4_s0", metrics={"targets_caught": {"mean": 5.0}})
     lines = write_records(tmp_path, [pack])
     assert "pack, N = 4: cannot be judged, no maddpg, ippo run." in "\n".join(lines)
+
+
+def test_commands_name_the_start_commit_of_a_resumed_run_and_uncommitted_code(tmp_path):
+    resumed = record("cdc", 0, 0.2, code_version={"commit": "b" * 40, "dirty": True})
+    saved = tmp_path / "runs" / resumed["run"]
+    saved.mkdir(parents=True)
+    (saved / "config.json").write_text(json.dumps({"code_version": {"commit": "a" * 40}}))
+    lines = write_records(tmp_path, [resumed, record("maddpg", 0, 0.0)])
+    text = "\n".join(lines)
+    assert "started at commit aaaaaaaaaa, finished at commit bbbbbbbbbb with uncommitted" in text
+    assert "(commit 0123456789; ran" in text
