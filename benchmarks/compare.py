@@ -136,30 +136,8 @@ def run_one(
 ) -> dict:
     """Train (or resume) one run to ``frames`` unless it has finished, and return its record.
 
-    Returns ``None`` when another process recorded the run meanwhile, and raises
-    :class:`RunClaimed` while another process trains it. ``threads`` caps the run's torch/OpenMP
-    threads (``OMP_NUM_THREADS``), for parallel jobs.
+    ``threads`` caps the run's torch/OpenMP threads (``OMP_NUM_THREADS``), for parallel jobs.
     """
-    name = run_name(variant, scenario, n_agents, seed, frames)
-    with claim(runs_dir, name):
-        if name in recorded():
-            return None
-        return _train_and_record(
-            variant, scenario, n_agents, seed, frames, runs_dir, extra, extend, threads
-        )
-
-
-def _train_and_record(
-    variant: str,
-    scenario: str,
-    n_agents: int,
-    seed: int,
-    frames: int,
-    runs_dir: Path,
-    extra: list[str],
-    extend: bool,
-    threads: int | None,
-) -> dict:
     script, flags = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
     out = runs_dir / name
@@ -313,6 +291,24 @@ def main() -> None:
         raise SystemExit(f"{len(failed)} runs failed (rerun to resume them): {', '.join(failed)}")
 
 
+def run_claimed(
+    run: tuple[str, str, int, int, int],
+    runs_dir: Path,
+    extra: list[str],
+    extend: bool,
+    threads: int | None,
+) -> dict | None:
+    """:func:`run_one` under the run's lock; ``None`` if another process recorded it meanwhile.
+
+    Raises :class:`RunClaimed` while another process trains it.
+    """
+    name = run_name(*run)
+    with claim(runs_dir, name):
+        if name in recorded():
+            return None
+        return run_one(*run, runs_dir, extra, extend=extend, threads=threads)
+
+
 def run_pending(
     pending: list[tuple[str, str, int, int, int]],
     runs_dir: Path,
@@ -332,8 +328,7 @@ def run_pending(
     failed: list[str] = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = {
-            pool.submit(run_one, *run, runs_dir, extra, extend=extend, threads=threads): run
-            for run in pending
+            pool.submit(run_claimed, run, runs_dir, extra, extend, threads): run for run in pending
         }
         for future in as_completed(futures):
             name = run_name(*futures[future])

@@ -124,7 +124,7 @@ def test_a_run_recorded_by_another_process_is_not_recorded_twice(tmp_path, monke
     def must_not_train(*args, **kwargs):
         raise AssertionError("trained a run that was already recorded")
 
-    monkeypatch.setattr(compare, "_train_and_record", must_not_train)
+    monkeypatch.setattr(compare, "run_one", must_not_train)
     pending = [("cdc", "formation", 4, 0, 2_500_000)]
     assert compare.run_pending(pending, tmp_path / "runs", [], extend=False, jobs=1) == []
     assert len(compare.RECORDS.read_text().splitlines()) == 1
