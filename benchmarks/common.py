@@ -7,6 +7,7 @@ import os
 import platform
 import shlex
 import sys
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +21,10 @@ def machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
         "torch": torch.__version__,
+        "torchrl": version("torchrl"),
+        "vmas": version("vmas"),
         "torch_threads": torch.get_num_threads(),
         "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
         "load_average_at_end": os.getloadavg(),
@@ -31,11 +35,15 @@ def command() -> str:
     return shlex.join(["python", *sys.argv])
 
 
-def write_result(name: str, payload: dict[str, Any]) -> Path:
+def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` with the command, code version and machine to ``RESULTS / name``.
+
+    An absolute ``name`` is used as is.
+    """
     from torchrl_cdc.training.trainer import code_version
 
-    RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / name
+    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "command": command(),
         "code_version": code_version(),

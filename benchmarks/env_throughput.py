@@ -16,20 +16,13 @@ version. It also times the assignment methods of
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import shlex
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
-import torchrl
-import vmas
 from torchrl.envs import EnvBase, TransformedEnv, VmasEnv
 from torchrl.envs.transforms import RewardSum
 
@@ -37,6 +30,10 @@ from torchrl_cdc.envs import SCENARIOS, make_env
 from torchrl_cdc.envs.assignment import min_cost_assignment
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from common import write_result  # noqa: E402
+
 OUTPUT = ROOT / "benchmarks" / "results" / "env_throughput.json"
 TARGET_RATIO = 0.5
 REFERENCE = "simple_spread"
@@ -117,34 +114,6 @@ def measure_assignment(num_problems: int, repeats: int) -> dict[str, Any]:
     return timings
 
 
-def code_version() -> dict[str, Any]:
-    def git(*command: str) -> str:
-        return subprocess.run(
-            ["git", *command], cwd=ROOT, capture_output=True, text=True, check=False
-        ).stdout.strip()
-
-    changed = git("status", "--porcelain").splitlines()
-    return {
-        "git_head": git("rev-parse", "HEAD"),
-        "dirty": bool(changed),
-        "dirty_env_code": any("torchrl_cdc/envs/" in line for line in changed),
-    }
-
-
-def machine() -> dict[str, Any]:
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "torchrl": torchrl.__version__,
-        "vmas": vmas.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
-    }
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
@@ -171,9 +140,6 @@ def main() -> None:
         if name != REFERENCE
     )
     payload = {
-        "command": shlex.join(["python", *sys.argv]),
-        "code_version": code_version(),
-        "machine": machine(),
         "settings": {
             "num_envs": args.num_envs,
             "steps_per_repeat": args.steps,
@@ -189,8 +155,7 @@ def main() -> None:
         "assignment_1024_problems": assignment,
         "wall_s": round(time.perf_counter() - started, 1),
     }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(payload, indent=2) + "\n")
+    write_result(args.output, payload)
     for path, per_path in envs.items():
         for size, per_size in per_path.items():
             for name, entry in per_size.items():
