@@ -70,3 +70,43 @@ def test_time_step_sets_the_actors_search_grid():
     torch.testing.assert_close(grids[0], torch.arange(1.0, 301.0, dtype=grids[0].dtype))
     with pytest.raises(ValueError, match="time_step must be positive"):
         CDCConfig(time_step=0.0).validate()
+
+
+@pytest.mark.parametrize("algorithm", ["cdc", "maddpg"])
+def test_update_reports_gradient_norms_before_clipping(algorithm):
+    import math
+
+    import torch
+
+    from torchrl_cdc.algorithms import (
+        CDCConfig,
+        CDCRecipe,
+        MADDPGConfig,
+        MADDPGRecipe,
+        OffPolicySchedule,
+    )
+    from torchrl_cdc.envs import make_env
+
+    torch.manual_seed(0)
+    env = make_env("formation", 3, 2, seed=0)
+    schedule = OffPolicySchedule(batch_size=8, frames_per_update=1, warmup_frames=0)
+    config_cls, recipe_cls = {
+        "cdc": (CDCConfig, CDCRecipe),
+        "maddpg": (MADDPGConfig, MADDPGRecipe),
+    }[algorithm]
+    max_norm = 1e-6
+    recipe = recipe_cls(env, config_cls(max_grad_norm=max_norm, schedule=schedule))
+    with torch.no_grad():
+        batch = env.rollout(4, policy=recipe.collector_policy)
+    before = [
+        p.detach().clone() for p in recipe.loss_module.actor_network_params.values(True, True)
+    ]
+    info = recipe.learn(batch)
+    for name in ("grad_norm_actor", "grad_norm_critic"):
+        assert math.isfinite(info[name]) and info[name] > max_norm, (name, info[name])
+    after = list(recipe.loss_module.actor_network_params.values(True, True))
+    # Clipping still applies: Adam's first step moves each weight by about lr whatever the
+    # gradient's scale, so check the clipped gradient itself.
+    grads = [p.grad for p in recipe.actor_optimizer.param_groups[0]["params"] if p.grad is not None]
+    assert torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])) <= max_norm * 1.01
+    assert any(not torch.equal(a, b) for a, b in zip(after, before))

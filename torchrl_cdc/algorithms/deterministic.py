@@ -131,16 +131,20 @@ class DeterministicActorCriticRecipe(OffPolicyRecipe):
         # The actor loss sees detached critic parameters and the value loss sees stored actions,
         # so one backward pass gives both gradients.
         (losses["loss_actor"] + losses["loss_value"]).backward()
-        for optimizer in (self.critic_optimizer, self.actor_optimizer):
+        info: dict[str, float] = {}
+        for name, optimizer in (("critic", self.critic_optimizer), ("actor", self.actor_optimizer)):
             params = [p for group in optimizer.param_groups for p in group["params"]]
-            torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
+            norm = torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
+            # Before clipping, so the log shows how often and by how much clipping bites.
+            info[f"grad_norm_{name}"] = float(norm)
             optimizer.step()
         self.target_updater.step()
-        return {
-            key: float(value.detach().float().mean())
+        info.update(
+            (key, float(value.detach().float().mean()))
             for key, value in losses.items()
             if key.startswith("loss") or value.numel() == 1
-        }
+        )
+        return info
 
     def state_dict(self) -> dict[str, Any]:
         state: dict[str, Any] = {
