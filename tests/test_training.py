@@ -119,6 +119,28 @@ def test_resume_with_more_frames_extends_a_finished_run(tmp_path, capsys):
     assert final["recipe"]["counters"]["frames_seen"] == 4_500
 
 
+def test_records_name_the_code_the_process_loaded(tmp_path, monkeypatch):
+    """A commit made while a run trains must not be credited with the run."""
+    from torchrl_cdc.training import trainer
+
+    calls = iter(range(100))
+
+    def moving_checkout(root=None):
+        return {"package": "0", "commit": f"commit-{next(calls)}", "dirty": False}
+
+    monkeypatch.setattr(trainer, "code_version", moving_checkout)
+    out = tmp_path / "run"
+    report = cli.main(["cdc"], "test", tiny(out))
+    loaded = json.loads((out / "config.json").read_text())["code_version"]["commit"]
+    assert loaded == "commit-0"
+    assert report["code_version"]["commit"] == loaded
+    assert json.loads((out / "eval.json").read_text())["code_version"]["commit"] == loaded
+
+    resumed = cli.main(["cdc"], "test", ["--resume", str(out), "--frames", "4500"])
+    (change,) = json.loads((out / "config.json").read_text())["budget_changes"]
+    assert change["code_version"]["commit"] == resumed["code_version"]["commit"] != loaded
+
+
 def test_existing_run_is_not_overwritten(tmp_path):
     out = tmp_path / "run"
     cli.main(["cdc"], "test", tiny(out))

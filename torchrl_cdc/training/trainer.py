@@ -94,6 +94,9 @@ class Trainer:
         command: str = "",
     ) -> None:
         config.validate()
+        # Taken once, when this process has loaded the code: the checkout may move on (a commit,
+        # a pull) while a long run trains, and the records must name the code that ran.
+        self.code_version = code_version()
         self.config = config
         self.out_dir = Path(out_dir)
         self.checkpoint_dir = self.out_dir / "checkpoints"
@@ -157,7 +160,7 @@ class Trainer:
             "algorithm": self.algorithm,
             "train": self.config.to_dict(),
             "algorithm_config": self.algorithm_config,
-            "code_version": code_version(),
+            "code_version": self.code_version,
             "command": self.command,
         }
 
@@ -314,7 +317,7 @@ class Trainer:
                 "at_frames": self.frames_done,
                 "from_frames": saved["train"]["frames"],
                 "to_frames": self.config.frames,
-                "code_version": code_version(),
+                "code_version": self.code_version,
             }
         )
         saved["train"]["frames"] = self.config.frames
@@ -348,7 +351,7 @@ class Trainer:
             "last_metrics": last_metrics,
             "train_seconds": round(self.train_seconds, 2),
             "frames_per_second": round(self.frames_done / max(self.train_seconds, 1e-9), 1),
-            "code_version": code_version(),
+            "code_version": self.code_version,
             "command": self.command,
         }
         with (self.out_dir / "eval.json").open("w") as handle:
