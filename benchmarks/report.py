@@ -271,6 +271,9 @@ def main() -> None:
         "Each run's commands name the commit it finished at (and the one it started at, if a",
         "resume changed it). Runs finished before commit 78bc004 count a `runs.jsonl` that other",
         "runs had just appended to as uncommitted changes, so for them that flag says little.",
+        "Runs finished before commit 9d10217 name as their finishing commit the checkout's HEAD",
+        "when they ended, which can be later than the code they ran (results were committed",
+        "while runs trained); the starting commit is the code a fresh run loaded.",
         "",
     ]
     if records:
