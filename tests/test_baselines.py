@@ -110,3 +110,8 @@ def test_update_reports_gradient_norms_before_clipping(algorithm):
     grads = [p.grad for p in recipe.actor_optimizer.param_groups[0]["params"] if p.grad is not None]
     assert torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])) <= max_norm * 1.01
     assert any(not torch.equal(a, b) for a, b in zip(after, before))
+    assert all(type(value) is float for value in info.values()), info
+    # Per-update diagnostics stay on the device; learn() syncs only the one it reports.
+    sampled = recipe.update(recipe.replay_buffer.sample())
+    assert sampled.keys() == info.keys()
+    assert all(isinstance(value, torch.Tensor) for value in sampled.values()), sampled

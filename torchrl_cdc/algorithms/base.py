@@ -98,8 +98,8 @@ class OffPolicyRecipe(Recipe):
         self.updates_done = 0
 
     @abc.abstractmethod
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """One gradient step (and target update) on a sampled batch."""
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """One gradient step (and target update) on a sampled batch; diagnostics as 0-d tensors."""
 
     def learn(self, batch: TensorDictBase) -> dict[str, float]:
         transitions = broadcast_group_flags(batch.select(*TRANSITION_KEYS).reshape(-1))
@@ -112,11 +112,12 @@ class OffPolicyRecipe(Recipe):
         if self.updates_done == 0:
             self.updates_done = self.frames_seen // self.schedule.frames_per_update - 1
             due = 1
-        info: dict[str, float] = {}
+        info: dict[str, torch.Tensor] = {}
         for _ in range(max(due, 0)):
             info = self.update(self.replay_buffer.sample().to(self.device))
             self.updates_done += 1
-        return info
+        # Only the last update is reported, so only it pays a device-to-host sync.
+        return {key: float(value) for key, value in info.items()}
 
     def counters(self) -> dict[str, int]:
         return {"frames_seen": self.frames_seen, "updates_done": self.updates_done}

@@ -124,23 +124,23 @@ class DeterministicActorCriticRecipe(OffPolicyRecipe):
         if self.exploration_module is not None and self.config.sigma_end < self.config.sigma_init:
             self.exploration_module.step(frames)
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         losses = self.loss_module(batch)
         self.actor_optimizer.zero_grad(set_to_none=True)
         self.critic_optimizer.zero_grad(set_to_none=True)
         # The actor loss sees detached critic parameters and the value loss sees stored actions,
         # so one backward pass gives both gradients.
         (losses["loss_actor"] + losses["loss_value"]).backward()
-        info: dict[str, float] = {}
+        info: dict[str, torch.Tensor] = {}
         for name, optimizer in (("critic", self.critic_optimizer), ("actor", self.actor_optimizer)):
             params = [p for group in optimizer.param_groups for p in group["params"]]
             norm = torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
             # Before clipping, so the log shows how often and by how much clipping bites.
-            info[f"grad_norm_{name}"] = float(norm)
+            info[f"grad_norm_{name}"] = norm.detach()
             optimizer.step()
         self.target_updater.step()
         info.update(
-            (key, float(value.detach().float().mean()))
+            (key, value.detach().float().mean())
             for key, value in losses.items()
             if key.startswith("loss") or value.numel() == 1
         )
