@@ -50,6 +50,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-directed": ("train_cdc.py", ["--directed-messages"]),
     "cdc-own-obs": ("train_cdc.py", ["--policy-sees-observation"]),
     "cdc-integer-times": ("train_cdc.py", ["--time-step", "1.0"]),
+    # A probe, not a paper ablation: the paper does not say whether it clips gradients.
+    "cdc-no-grad-clip": ("train_cdc.py", ["--max-grad-norm", "inf"]),
     # A probe, not a paper ablation: Formation and Line without agent-agent collisions.
     "cdc-no-collisions": ("train_cdc.py", ["--scenario-kwarg", "collisions=False"]),
     **{

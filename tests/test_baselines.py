@@ -115,3 +115,37 @@ def test_update_reports_gradient_norms_before_clipping(algorithm):
     sampled = recipe.update(recipe.replay_buffer.sample())
     assert sampled.keys() == info.keys()
     assert all(isinstance(value, torch.Tensor) for value in sampled.values()), sampled
+
+
+@pytest.mark.parametrize("algorithm", ["cdc", "maddpg", "ippo"])
+def test_max_grad_norm_must_be_positive_and_inf_turns_clipping_off(algorithm):
+    import math
+
+    from torchrl_cdc.algorithms import CDCConfig, IPPOConfig, MADDPGConfig
+
+    config_cls = {"cdc": CDCConfig, "maddpg": MADDPGConfig, "ippo": IPPOConfig}[algorithm]
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="max_grad_norm must be positive"):
+            config_cls(max_grad_norm=bad).validate()
+    config_cls(max_grad_norm=math.inf).validate()
+
+
+def test_infinite_max_grad_norm_applies_the_raw_gradient():
+    import math
+
+    import torch
+
+    from torchrl_cdc.algorithms import CDCConfig, CDCRecipe, OffPolicySchedule
+    from torchrl_cdc.envs import make_env
+
+    torch.manual_seed(0)
+    env = make_env("formation", 3, 2, seed=0)
+    schedule = OffPolicySchedule(batch_size=8, frames_per_update=1, warmup_frames=0)
+    recipe = CDCRecipe(env, CDCConfig(max_grad_norm=math.inf, schedule=schedule))
+    with torch.no_grad():
+        batch = env.rollout(4, policy=recipe.collector_policy)
+    info = recipe.learn(batch)
+    grads = [p.grad for p in recipe.actor_optimizer.param_groups[0]["params"] if p.grad is not None]
+    applied = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
+    assert math.isfinite(applied) and applied > 0
+    assert applied == pytest.approx(info["grad_norm_actor"], rel=1e-5)

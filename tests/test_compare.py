@@ -129,3 +129,16 @@ def test_a_run_recorded_by_another_process_is_not_recorded_twice(tmp_path, monke
     assert compare.run_pending(pending, tmp_path / "runs", [], extend=False, jobs=1) == []
     assert len(compare.RECORDS.read_text().splitlines()) == 1
     assert not (tmp_path / "runs" / "cdc_formation_N4_s0.lock").exists()
+
+
+def test_every_variants_flags_parse_with_its_entry_point():
+    from torchrl_cdc.training.cli import build_parser
+
+    compare = load_compare()
+    algorithms = {
+        "train_cdc.py": ["cdc"],
+        "train_baseline.py": ["maddpg", "ippo", "ippo_heat_kernel"],
+    }
+    for variant, (script, flags) in compare.VARIANTS.items():
+        parser = build_parser(algorithms[script], description=variant)
+        parser.parse_args([*flags, "--scenario", "formation"])

@@ -52,6 +52,10 @@ class DeterministicActorCriticConfig:
             raise ValueError("need 0 <= sigma_end <= sigma_init")
         if self.action_penalty < 0:
             raise ValueError(f"action_penalty must be >= 0, got {self.action_penalty}")
+        if not self.max_grad_norm > 0:
+            raise ValueError(
+                f"max_grad_norm must be positive (inf turns clipping off), got {self.max_grad_norm}"
+            )
 
 
 def make_ddpg_loss(

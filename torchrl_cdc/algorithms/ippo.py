@@ -50,6 +50,10 @@ class IPPOConfig:
             raise ValueError("epochs and minibatch_size must be positive")
         if self.lr <= 0 or not 0 <= self.gamma <= 1 or not 0 <= self.lmbda <= 1:
             raise ValueError("need lr > 0 and gamma, lmbda in [0, 1]")
+        if not self.max_grad_norm > 0:
+            raise ValueError(
+                f"max_grad_norm must be positive (inf turns clipping off), got {self.max_grad_norm}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
