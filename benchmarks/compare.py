@@ -42,6 +42,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc": ("train_cdc.py", []),
     "maddpg": ("train_baseline.py", ["--algorithm", "maddpg"]),
     "ippo": ("train_baseline.py", ["--algorithm", "ippo"]),
+    # A probe of the baseline, not a paper ablation: IPPO with normalised advantages.
+    "ippo-norm-adv": ("train_baseline.py", ["--algorithm", "ippo", "--normalize-advantage"]),
     "cdc-softmax": ("train_cdc.py", ["--weighting", "softmax"]),
     "cdc-mean": ("train_cdc.py", ["--weighting", "mean"]),
     "cdc-knn": ("train_cdc.py", ["--weighting", "knn"]),

@@ -149,3 +149,24 @@ def test_infinite_max_grad_norm_applies_the_raw_gradient():
     applied = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
     assert math.isfinite(applied) and applied > 0
     assert applied == pytest.approx(info["grad_norm_actor"], rel=1e-5)
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_ippo_normalize_advantage_reaches_the_loss(normalize):
+    from torchrl_cdc.algorithms import IPPOConfig, IPPORecipe
+    from torchrl_cdc.envs import make_env
+
+    env = make_env("navigation", 3, 2, seed=0)
+    recipe = IPPORecipe(env, IPPOConfig(normalize_advantage=normalize))
+    assert recipe.loss_module.normalize_advantage is normalize
+
+
+def test_ippo_normalize_advantage_flag(tmp_path):
+    out = tmp_path / "ippo_norm"
+    cli.main(
+        ["ippo"],
+        "test",
+        ["--preset", "tiny", "--steps-per-batch", "30", "--out", str(out), "--normalize-advantage"],
+    )
+    config = json.loads((out / "config.json").read_text())["algorithm_config"]
+    assert config["normalize_advantage"] is True

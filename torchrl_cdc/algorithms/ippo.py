@@ -44,6 +44,9 @@ class IPPOConfig:
     epochs: int = 10
     minibatch_size: int = 400
     max_grad_norm: float = 1.0
+    # Off by default so that the committed IPPO grid stays reproducible; on Navigation N = 10
+    # IPPO diverges without it (benchmarks/results, variant ippo-norm-adv).
+    normalize_advantage: bool = False
 
     def validate(self) -> None:
         if self.epochs <= 0 or self.minibatch_size <= 0:
@@ -114,7 +117,7 @@ class IPPORecipe(Recipe):
             critic,
             clip_epsilon=config.clip_epsilon,
             entropy_coeff=config.entropy_coeff,
-            normalize_advantage=False,
+            normalize_advantage=config.normalize_advantage,
         )
         self.loss_module.set_keys(
             reward=("agents", "reward"),
