@@ -10,7 +10,7 @@ heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADD
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torchrl.envs import EnvBase
@@ -44,11 +44,22 @@ class CDCConfig(DeterministicActorCriticConfig):
     # integer times, which reach the stationary kernel on a connected graph.
     time_step: float = 0.05
     fixed_time: float = 1.0
+    # phi_s's hidden layers; () is one linear layer on c_uv (the paper's text: (64, 64)).
+    strength_hidden_sizes: tuple[int, ...] = ()
     critic: str = "lstm"
     critic_hidden: int = 64
+    # The LSTM critic's Linear + ReLU encoder of each (o_i, a_i) and its Q head's hidden layers.
+    critic_encoder: bool = True
+    critic_head_sizes: tuple[int, ...] = ()
     shuffle_agents: bool = False
     directed_messages: bool = False
     policy_sees_observation: bool = False
+    # What a run saved before these fields existed was trained with, so it loads as it was.
+    LEGACY_VALUES: ClassVar[dict[str, Any]] = {
+        "strength_hidden_sizes": (64, 64),
+        "critic_encoder": False,
+        "critic_head_sizes": (64,),
+    }
 
     def validate(self) -> None:
         super().validate()
@@ -63,7 +74,6 @@ class CDCConfig(DeterministicActorCriticConfig):
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
 
 class CDCRecipe(DeterministicActorCriticRecipe):
     """CDC for the ``"agents"`` group of a VMAS or PettingZoo env."""
@@ -86,6 +96,7 @@ class CDCRecipe(DeterministicActorCriticRecipe):
             action_spec,
             message_dim=config.message_dim,
             hidden_sizes=config.hidden_sizes,
+            strength_hidden_sizes=config.strength_hidden_sizes,
             weighting=config.weighting,
             delta=config.delta,
             directed_messages=config.directed_messages,
@@ -97,7 +108,9 @@ class CDCRecipe(DeterministicActorCriticRecipe):
                 observation_dim,
                 action_dim,
                 config.critic_hidden,
+                config.critic_head_sizes,
                 shuffle_agents=config.shuffle_agents,
+                input_encoder=config.critic_encoder,
             )
         else:
             critic = MLPCentralCritic(observation_dim, action_dim, n_agents, config.hidden_sizes)

@@ -20,7 +20,7 @@ shared by the agents and act per agent or per pair, so the policy runs with any 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict.nn import (
@@ -44,10 +44,13 @@ MESSAGE_KEY = ("agents", "message")
 class IPPOHeatKernelConfig(IPPOConfig):
     """IPPO's hyperparameters plus the communication layer's (CDC's defaults).
 
-    ``hidden_sizes`` sizes the graph builder's ``phi_c``/``phi_s`` and the action MLP alike.
+    ``hidden_sizes`` sizes the graph builder's ``phi_c`` and the action MLP alike;
+    ``strength_hidden_sizes`` is ``phi_s``'s, as in :class:`~torchrl_cdc.algorithms.CDCConfig`.
     """
 
     message_dim: int = 64
+    strength_hidden_sizes: tuple[int, ...] = ()
+    LEGACY_VALUES: ClassVar[dict[str, Any]] = {"strength_hidden_sizes": (64, 64)}
     weighting: str = "heat"
     delta: float = 0.05
     fixed_time: float = 1.0
@@ -78,6 +81,7 @@ class IPPOHeatKernelRecipe(IPPORecipe):
             observation_dim,
             config.message_dim,
             config.hidden_sizes,
+            strength_hidden_sizes=config.strength_hidden_sizes,
             in_key=KEYS["observation"],
             out_keys=(PAIRWISE_MESSAGE_KEY, CONNECTIVITY_KEY),
         )

@@ -29,7 +29,9 @@ class CDCActor(TensorDictSequential):
         observation_dim: per-agent observation size.
         action_spec: per-agent action spec (``Bounded`` or ``OneHot``).
         message_dim: size of the pairwise messages ``c_uv``.
-        hidden_sizes: hidden layers of ``phi_c``, ``phi_s`` and ``phi_p`` (paper: two of 64).
+        hidden_sizes: hidden layers of ``phi_c`` and ``phi_p`` (paper: two of 64).
+        strength_hidden_sizes: hidden layers of ``phi_s``; ``()`` is one linear layer on
+            ``c_uv`` (the paper's text gives it two of 64 too).
         weighting: ``"heat"`` (the paper), ``"heat_fixed"``, or the ablations ``"softmax"``,
             ``"mean"``, ``"knn"``.
         delta: the stable-time threshold of the heat kernel (paper: 0.05).
@@ -48,6 +50,7 @@ class CDCActor(TensorDictSequential):
         *,
         message_dim: int = 64,
         hidden_sizes: Sequence[int] = (64, 64),
+        strength_hidden_sizes: Sequence[int] = (),
         weighting: str = "heat",
         delta: float = 0.05,
         group: str = "agents",
@@ -64,6 +67,7 @@ class CDCActor(TensorDictSequential):
             hidden_sizes,
             self_loops=self_loops,
             directed=directed_messages,
+            strength_hidden_sizes=strength_hidden_sizes,
             in_key=keys.observation,
             out_keys=(keys.pairwise_message, keys.connectivity),
         )

@@ -5,6 +5,12 @@
 one set of parameters serves any team size. The team value is broadcast to every agent, so the
 output ``("agents", "state_action_value")`` has the shape of the per-agent reward ``(..., N, 1)``.
 
+By default each ``(o_i, a_i)`` is first encoded by ``Linear + ReLU`` and ``Q`` is read from
+``z_N`` by one ``Linear`` (``input_encoder=True, head_sizes=()``). The paper specifies only the
+LSTM; fed raw, the observation's unbounded coordinates drive the LSTM's sigmoid and tanh
+gates, and a Tanh MLP head compresses the value's range. ``input_encoder=False,
+head_sizes=(64,)`` gives the earlier raw-input critic.
+
 ``MLPCentralCritic`` concatenates all agents' observations and actions (fixed ``N``): the
 "traditional critic" of the paper's ablation study (Section 4.5).
 """
@@ -31,11 +37,20 @@ class RecurrentQNetwork(nn.Module):
         observation_dim: int,
         action_dim: int,
         hidden_size: int = 64,
-        head_sizes: Sequence[int] = (64,),
+        head_sizes: Sequence[int] = (),
         shuffle_agents: bool = False,
+        input_encoder: bool = True,
     ) -> None:
         super().__init__()
-        self.lstm = nn.LSTM(observation_dim + action_dim, hidden_size, batch_first=True)
+        pair_dim = observation_dim + action_dim
+        self.encoder = (
+            nn.Sequential(nn.Linear(pair_dim, hidden_size), nn.ReLU())
+            if input_encoder
+            else nn.Identity()
+        )
+        self.lstm = nn.LSTM(
+            hidden_size if input_encoder else pair_dim, hidden_size, batch_first=True
+        )
         self.head = MLP(in_features=hidden_size, out_features=1, num_cells=list(head_sizes))
         # Shuffling is a training-time regulariser against a fixed agent order; evaluation is
         # deterministic.
@@ -44,7 +59,7 @@ class RecurrentQNetwork(nn.Module):
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         pairs = torch.cat([observation, action.to(observation.dtype)], dim=-1)
         batch_shape, n_agents = pairs.shape[:-2], pairs.shape[-2]
-        sequence = pairs.reshape(-1, n_agents, pairs.shape[-1])
+        sequence = self.encoder(pairs.reshape(-1, n_agents, pairs.shape[-1]))
         if self.shuffle_agents and self.training:
             sequence = sequence[:, torch.randperm(n_agents, device=sequence.device)]
         _, (last_hidden, _) = self.lstm(sequence)
@@ -88,14 +103,17 @@ class RecurrentCentralCritic(TensorDictModule):
         observation_dim: int,
         action_dim: int,
         hidden_size: int = 64,
-        head_sizes: Sequence[int] = (64,),
+        head_sizes: Sequence[int] = (),
         *,
         shuffle_agents: bool = False,
+        input_encoder: bool = True,
         in_keys: Sequence[NestedKey] = _IN_KEYS,
         out_key: NestedKey = _OUT_KEY,
     ) -> None:
         super().__init__(
-            RecurrentQNetwork(observation_dim, action_dim, hidden_size, head_sizes, shuffle_agents),
+            RecurrentQNetwork(
+                observation_dim, action_dim, hidden_size, head_sizes, shuffle_agents, input_encoder
+            ),
             in_keys=list(in_keys),
             out_keys=[out_key],
         )

@@ -5,6 +5,12 @@ Implements the paper's Eq. 1 and Eq. 2 (Section 3.2):
 * Eq. 1: ``c_uv = c_vu = phi_c(o_u, o_v)``, a symmetric local message for every pair of agents;
 * Eq. 2: ``s_uv = s_vu = sigmoid(phi_s(c_uv))``, the edge weight of the communication graph.
 
+``phi_s`` is one linear layer on ``c_uv`` by default (``strength_hidden_sizes=()``); the paper
+gives the graph-generation modules two hidden layers of 64, which ``strength_hidden_sizes=(64,
+64)`` restores. With ``phi_c`` already two layers deep, the linear read-out keeps the strength a
+direct function of the message, and CDC leaves Formation's plateau far earlier with it (see the
+README's "beyond the paper" list).
+
 Symmetry is exact: ``phi_c`` pools both orderings of the pair at its first hidden layer (see
 :class:`PairwiseGraph`). Self-loops are left out of ``S`` by default (its diagonal is zero), while the self
 message ``c_uu = phi_c(o_u, o_u)`` is still produced, because Eq. 7's sum runs over all ``v``.
@@ -44,6 +50,7 @@ class PairwiseGraph(nn.Module):
         activation: type[nn.Module] = nn.ReLU,
         self_loops: bool = False,
         directed: bool = False,
+        strength_hidden_sizes: Sequence[int] = (),
     ) -> None:
         super().__init__()
         if observation_dim <= 0 or message_dim <= 0:
@@ -69,7 +76,7 @@ class PairwiseGraph(nn.Module):
         self.strength_net = MLP(
             in_features=message_dim,
             out_features=1,
-            num_cells=list(hidden_sizes),
+            num_cells=list(strength_hidden_sizes),
             activation_class=activation,
         )
         self._index_cache: dict[tuple[int, torch.device], tuple[torch.Tensor, ...]] = {}
@@ -159,6 +166,7 @@ class GraphBuilder(TensorDictModule):
         activation: type[nn.Module] = nn.ReLU,
         self_loops: bool = False,
         directed: bool = False,
+        strength_hidden_sizes: Sequence[int] = (),
         in_key: NestedKey = ("agents", "observation"),
         out_keys: Sequence[NestedKey] = (
             ("agents", "pairwise_message"),
@@ -167,7 +175,13 @@ class GraphBuilder(TensorDictModule):
     ) -> None:
         super().__init__(
             PairwiseGraph(
-                observation_dim, message_dim, hidden_sizes, activation, self_loops, directed
+                observation_dim,
+                message_dim,
+                hidden_sizes,
+                activation,
+                self_loops,
+                directed,
+                strength_hidden_sizes,
             ),
             in_keys=[in_key],
             out_keys=list(out_keys),

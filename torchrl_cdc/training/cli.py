@@ -87,6 +87,8 @@ def parser_has(parser: argparse.ArgumentParser, dest: str) -> bool:
 
 
 def _int_tuple(text: str) -> tuple[int, ...]:
+    if text.strip().lower() == "none":
+        return ()  # no hidden layer, e.g. --strength-hidden-sizes none
     try:
         values = tuple(int(part) for part in text.split(",") if part)
     except ValueError as error:
@@ -157,6 +159,8 @@ def _apply(cls: type, values: dict[str, Any], base: Any | None = None) -> Any:
 
 def _from_dict(cls: type, data: dict[str, Any]) -> Any:
     kwargs = {}
+    # A field added after the run was saved takes the value the run was trained with.
+    data = {**getattr(cls, "LEGACY_VALUES", {}), **data}
     for field in dataclasses.fields(cls):
         if field.name not in data:
             continue
