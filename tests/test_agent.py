@@ -209,3 +209,34 @@ def test_mlp_critic_fixed_team_size():
     bad["agents", "action"] = torch.rand(3, 5, 2)
     with pytest.raises(ValueError, match="built for 4 agents"):
         critic(bad)
+
+
+def test_strength_net_is_one_linear_layer_by_default_and_deep_on_request():
+    linear = GraphBuilder(OBS_DIM).module.strength_net
+    assert [type(m) for m in linear.modules() if not isinstance(m, torch.nn.Sequential)] == [
+        torch.nn.Linear
+    ]
+    deep = GraphBuilder(OBS_DIM, strength_hidden_sizes=(64, 64)).module.strength_net
+    assert sum(isinstance(m, torch.nn.Linear) for m in deep.modules()) == 3
+    messages, strength = GraphBuilder(OBS_DIM, strength_hidden_sizes=(32,)).module(
+        torch.randn(5, 4, OBS_DIM)
+    )
+    assert messages.shape == (5, 4, 4, 64) and strength.shape == (5, 4, 4)
+    torch.testing.assert_close(strength, strength.transpose(-1, -2))
+
+
+@pytest.mark.parametrize("input_encoder, head_sizes", [(True, ()), (False, (64,)), (True, (32,))])
+def test_recurrent_critic_encoder_and_head_options(input_encoder, head_sizes):
+    torch.manual_seed(0)
+    critic = RecurrentCentralCritic(
+        OBS_DIM, 2, head_sizes=head_sizes, input_encoder=input_encoder
+    )
+    network = critic.module
+    assert network.lstm.input_size == (64 if input_encoder else OBS_DIM + 2)
+    assert sum(isinstance(m, torch.nn.Linear) for m in network.head.modules()) == len(head_sizes) + 1
+    td = observations((3,), 4)
+    td["agents", "action"] = torch.rand(3, 4, 2)
+    value = critic(td)["agents", "state_action_value"]
+    assert value.shape == (3, 4, 1)
+    value.sum().backward()
+    assert all(p.grad is not None for p in critic.parameters())

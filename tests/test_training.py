@@ -260,3 +260,24 @@ def test_code_version_is_dirty_for_changed_code_but_not_for_new_results(tmp_path
     assert len(clean["commit"]) == 40 and clean["dirty"] is False
     (tmp_path / "module.py").write_text("x = 2\n")
     assert code_version(tmp_path)["dirty"] is True
+
+
+def test_a_run_saved_before_new_architecture_fields_loads_with_its_own(tmp_path):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    config_path = out / "config.json"
+    saved = json.loads(config_path.read_text())
+    for name in ("strength_hidden_sizes", "critic_encoder", "critic_head_sizes"):
+        del saved["algorithm_config"][name]
+    config_path.write_text(json.dumps(saved))
+    _, _, algo_config, _ = cli.load_run_configs(out)
+    assert algo_config.strength_hidden_sizes == (64, 64)
+    assert algo_config.critic_encoder is False
+    assert algo_config.critic_head_sizes == (64,)
+
+
+def test_strength_hidden_sizes_none_means_one_linear_layer(tmp_path):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--strength-hidden-sizes", "none"))
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["algorithm_config"]["strength_hidden_sizes"] == []
