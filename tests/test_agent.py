@@ -228,12 +228,12 @@ def test_strength_net_is_one_linear_layer_by_default_and_deep_on_request():
 @pytest.mark.parametrize("input_encoder, head_sizes", [(True, ()), (False, (64,)), (True, (32,))])
 def test_recurrent_critic_encoder_and_head_options(input_encoder, head_sizes):
     torch.manual_seed(0)
-    critic = RecurrentCentralCritic(
-        OBS_DIM, 2, head_sizes=head_sizes, input_encoder=input_encoder
-    )
+    critic = RecurrentCentralCritic(OBS_DIM, 2, head_sizes=head_sizes, input_encoder=input_encoder)
     network = critic.module
     assert network.lstm.input_size == (64 if input_encoder else OBS_DIM + 2)
-    assert sum(isinstance(m, torch.nn.Linear) for m in network.head.modules()) == len(head_sizes) + 1
+    assert (
+        sum(isinstance(m, torch.nn.Linear) for m in network.head.modules()) == len(head_sizes) + 1
+    )
     td = observations((3,), 4)
     td["agents", "action"] = torch.rand(3, 4, 2)
     value = critic(td)["agents", "state_action_value"]

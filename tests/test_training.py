@@ -22,7 +22,6 @@ OUTPUTS = (
     "learning_curve.png",
     "checkpoints/last.pt",
     "checkpoints/best.pt",
-    "checkpoints/replay_buffer.pt",
 )
 
 

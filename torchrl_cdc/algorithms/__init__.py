@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule, Recipe
+from torchrl_cdc.algorithms.base import (
+    NonFiniteLossError,
+    OffPolicyRecipe,
+    OffPolicySchedule,
+    Recipe,
+)
 from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
 from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
 from torchrl_cdc.algorithms.ippo_heat_kernel import IPPOHeatKernelConfig, IPPOHeatKernelRecipe
@@ -35,6 +40,7 @@ __all__ = [
     "IPPOHeatKernelRecipe",
     "MADDPGConfig",
     "MADDPGRecipe",
+    "NonFiniteLossError",
     "OffPolicyRecipe",
     "OffPolicySchedule",
     "Recipe",

@@ -12,6 +12,7 @@ batch of ``batch_size`` for every ``frames_per_update`` new transitions.
 from __future__ import annotations
 
 import abc
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +34,26 @@ TRANSITION_KEYS = (
     ("next", "done"),
     ("next", "terminated"),
 )
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss term or a gradient norm is NaN or infinite; the update was not applied."""
+
+
+def ensure_finite(values: Mapping[str, torch.Tensor]) -> None:
+    """Raise :class:`NonFiniteLossError` naming the first non-finite entry of ``values``.
+
+    One device sync for all of them: the names are looked at only when something is wrong.
+    """
+    if (
+        torch.stack([v.detach().float().reshape(-1).sum() for v in values.values()])
+        .isfinite()
+        .all()
+    ):
+        return
+    for name, value in values.items():
+        if not torch.isfinite(value.detach()).all():
+            raise NonFiniteLossError(f"{name} is {value.detach().float().mean().item()}")
 
 
 def broadcast_group_flags(batch: TensorDictBase, group: str = "agents") -> TensorDictBase:

@@ -75,6 +75,7 @@ class CDCConfig(DeterministicActorCriticConfig):
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+
 class CDCRecipe(DeterministicActorCriticRecipe):
     """CDC for the ``"agents"`` group of a VMAS or PettingZoo env."""
 

@@ -16,7 +16,7 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import LossModule, SoftUpdate, ValueEstimators
 
-from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule
+from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule, ensure_finite
 from torchrl_cdc.objectives import CDCLoss
 
 EXPLORATIONS = ("gaussian", "ou")
@@ -135,12 +135,18 @@ class DeterministicActorCriticRecipe(OffPolicyRecipe):
         # The actor loss sees detached critic parameters and the value loss sees stored actions,
         # so one backward pass gives both gradients.
         (losses["loss_actor"] + losses["loss_value"]).backward()
+        optimizers = {"critic": self.critic_optimizer, "actor": self.actor_optimizer}
         info: dict[str, torch.Tensor] = {}
-        for name, optimizer in (("critic", self.critic_optimizer), ("actor", self.actor_optimizer)):
+        for name, optimizer in optimizers.items():
             params = [p for group in optimizer.param_groups for p in group["params"]]
             norm = torch.nn.utils.clip_grad_norm_(params, self.config.max_grad_norm)
             # Before clipping, so the log shows how often and by how much clipping bites.
             info[f"grad_norm_{name}"] = norm.detach()
+        # Checked before any step, so a NaN never reaches the parameters or the targets.
+        ensure_finite(
+            {"loss_actor": losses["loss_actor"], "loss_value": losses["loss_value"], **info}
+        )
+        for optimizer in optimizers.values():
             optimizer.step()
         self.target_updater.step()
         info.update(

@@ -23,7 +23,7 @@ from torchrl.modules import MultiAgentMLP, OneHotCategorical, ProbabilisticActor
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss
 
-from torchrl_cdc.algorithms.base import Recipe, broadcast_group_flags
+from torchrl_cdc.algorithms.base import Recipe, broadcast_group_flags, ensure_finite
 
 KEYS = {
     "observation": ("agents", "observation"),
@@ -64,6 +64,7 @@ class IPPOConfig:
 
 class IPPORecipe(Recipe):
     name = "ippo"
+    LOSS_TERMS = ("loss_objective", "loss_critic", "loss_entropy")
     # PPO wants longer rollouts than the off-policy schedule: 100 envs x 60 steps per batch.
     train_defaults = {"steps_per_batch": 60}
 
@@ -180,15 +181,16 @@ class IPPORecipe(Recipe):
         for _ in range(self.config.epochs):
             for _ in range(max(flat.numel() // buffer.batch_size, 1)):
                 losses = self.loss_module(buffer.sample())
-                total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+                total = sum(losses[key] for key in self.LOSS_TERMS)
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
-                torch.nn.utils.clip_grad_norm_(
+                grad_norm = torch.nn.utils.clip_grad_norm_(
                     self.loss_module.parameters(), self.config.max_grad_norm
                 )
+                ensure_finite({**{k: losses[k] for k in self.LOSS_TERMS}, "grad_norm": grad_norm})
                 self.optimizer.step()
                 self.updates_done += 1
-        for key in ("loss_objective", "loss_critic", "loss_entropy"):
+        for key in self.LOSS_TERMS:
             info[key] = float(losses[key].detach())
         return info
 

@@ -1,44 +1,51 @@
-"""Save and restore a replay buffer's contents without pickle.
+"""A replay buffer's contents as a checkpoint entry, without pickle.
 
 TorchRL's ``ReplayBuffer.dumps``/``loads`` reload memory-mapped tensordicts with
 ``allow_pickle=True``, which can execute code from the file. We store the transitions as a
-flat dict of tensors, oldest first, and read them back with ``torch.load(weights_only=True)``;
-re-extending an empty buffer in that order restores both the contents and the overwrite order.
-The sampler is uniform, so it has no state to restore.
+flat dict of tensors, oldest first, inside the checkpoint (so the networks and the buffer they
+were trained on are written, and survive a kill, together) and read them back with
+``torch.load(weights_only=True)``; re-extending an empty buffer in that order restores both the
+contents and the overwrite order. The sampler is uniform, so it has no state to restore.
+
+Only the filled part is saved, copied out of the preallocated storage (a view of it would
+serialise the whole capacity). A transition of ``N`` agents with observation size ``O`` and
+action size ``A`` costs ``4 N (2 O + A + 1) + 2 N + 10`` bytes: 268 for Formation with
+``N = 4``, ``O = 6``, ``A = 2``, so 24k frames take 6.4 MB and a full buffer of 10^6 frames
+268 MB.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict
 from torchrl.data import ReplayBuffer
 
 
-def save_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike) -> None:
+def replay_buffer_state(buffer: ReplayBuffer) -> dict[str, Any]:
     size = len(buffer)
     if size == 0:
-        data = {}
-    else:
-        contents = buffer.storage[:size]
-        capacity = buffer.storage.max_size
-        cursor = buffer.writer._cursor if size == capacity else 0
-        if cursor:
-            order = torch.cat([torch.arange(cursor, size), torch.arange(0, cursor)])
-            contents = contents[order]
-        data = {key: value for key, value in contents.flatten_keys("/").items()}
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"size": size, "data": data}, tmp)
-    os.replace(tmp, path)
+        return {"size": 0, "data": {}}
+    capacity = buffer.storage.max_size
+    cursor = buffer.writer._cursor if size == capacity else 0
+    order = torch.cat([torch.arange(cursor, size), torch.arange(0, cursor)])
+    # Indexing with a tensor copies, so only ``size`` rows are serialised. "index" is the
+    # buffer's own record of where each row sits; extending a buffer writes it anew.
+    contents = buffer.storage[order].exclude("index")
+    return {"size": size, "data": dict(contents.flatten_keys("/").items())}
 
 
-def load_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike) -> None:
-    state = torch.load(path, map_location="cpu", weights_only=True)
+def restore_replay_buffer(buffer: ReplayBuffer, state: dict[str, Any]) -> None:
+    buffer.empty()
     if not state["size"]:
         return
     contents = TensorDict(state["data"], batch_size=[state["size"]]).unflatten_keys("/")
-    buffer.empty()
     buffer.extend(contents)
+
+
+def load_legacy_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike) -> None:
+    """Runs checkpointed before the buffer moved into ``last.pt`` kept it in its own file."""
+    restore_replay_buffer(buffer, torch.load(Path(path), map_location="cpu", weights_only=True))

@@ -16,7 +16,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from torchrl_cdc.algorithms import ALGORITHMS
+from torchrl_cdc.algorithms import ALGORITHMS, NonFiniteLossError
 from torchrl_cdc.training.config import TrainConfig
 from torchrl_cdc.training.trainer import Trainer
 
@@ -187,7 +187,10 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
             trainer = _new_trainer(args, algorithms, command)
     except (ValueError, FileExistsError, FileNotFoundError) as error:
         parser.error(str(error))
-    report = trainer.train()
+    try:
+        report = trainer.train()
+    except NonFiniteLossError as error:
+        parser.exit(1, f"{parser.prog}: error: {error}\n")
     print(format_report(report, trainer.out_dir))
     return report
 

@@ -34,6 +34,9 @@ class TrainConfig:
     logger: str = "csv"
     wandb_project: str = "torchrl-cdc"
     save_buffer: bool = True
+    # last.pt is also written at least this often (besides after every evaluation), so a kill
+    # loses a bounded time whatever the team size.
+    checkpoint_every_seconds: float = 300.0
     progress_bar: bool = True
     scenario_kwargs: dict[str, Any] = field(default_factory=dict)
 
@@ -52,6 +55,10 @@ class TrainConfig:
             raise ValueError(f"logger must be one of {LOGGERS}, got {self.logger!r}")
         if self.collector not in COLLECTORS:
             raise ValueError(f"collector must be one of {COLLECTORS}, got {self.collector!r}")
+        if not self.checkpoint_every_seconds > 0:
+            raise ValueError(
+                f"checkpoint_every_seconds must be positive, got {self.checkpoint_every_seconds}"
+            )
         if self.collector_workers <= 0:
             raise ValueError("collector_workers must be positive")
         if self.max_steps is not None and self.max_steps <= 0:

@@ -4,15 +4,22 @@ Outputs in the run directory:
 
 * ``config.json``: the full configuration (run and algorithm) and the code version;
 * ``curves.csv``: training and evaluation curves (plus the chosen logger's own files in ``logs/``);
-* ``checkpoints/last.pt`` and ``checkpoints/best.pt`` (best by evaluation reward, as the paper
-  reports its best model) and ``checkpoints/replay_buffer.pt`` for resume;
+* ``checkpoints/last.pt`` (with the replay buffer, for resume; written after every evaluation
+  and at least every ``checkpoint_every_seconds``) and ``checkpoints/best.pt`` (the policy with
+  the best evaluation reward, as the paper reports its best model);
 * ``eval.json``: the final evaluation (``final_eval_episodes`` greedy episodes of the best model,
   and of the last one) with the measured frames/s;
 * ``learning_curve.png``.
 
 Resume (``Trainer(..., resume=True)``) restores networks, targets, optimisers, exploration
 state, the replay buffer, the frame count and the RNG states, and stops at the same frame
-budget. Episodes in flight when the run was killed are not restored: the envs restart.
+budget. Episodes in flight when the run was killed are not restored: the envs restart. What
+the killed process logged after its checkpoint is dropped (``loggers.truncate_logs``), so the
+curves stay increasing in frames. A run killed before its first checkpoint starts again.
+
+A non-finite loss or gradient norm stops training (:class:`NonFiniteLossError`) before the
+update is applied; ``last.pt`` keeps the last good state and ``best.pt`` is never written from
+a non-finite evaluation.
 """
 
 from __future__ import annotations
@@ -33,9 +40,13 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 
-from torchrl_cdc.algorithms.base import OffPolicyRecipe, Recipe
+from torchrl_cdc.algorithms.base import NonFiniteLossError, OffPolicyRecipe, Recipe
 from torchrl_cdc.envs import PRIMARY_METRIC, evaluate, make_env
-from torchrl_cdc.training.buffer_io import load_replay_buffer, save_replay_buffer
+from torchrl_cdc.training.buffer_io import (
+    load_legacy_replay_buffer,
+    replay_buffer_state,
+    restore_replay_buffer,
+)
 from torchrl_cdc.training.checkpoint import (
     load_checkpoint,
     rng_state,
@@ -43,13 +54,16 @@ from torchrl_cdc.training.checkpoint import (
     set_rng_state,
 )
 from torchrl_cdc.training.config import TrainConfig
-from torchrl_cdc.training.loggers import CurveWriter, make_logger
+from torchrl_cdc.training.loggers import CurveWriter, make_logger, truncate_logs
 from torchrl_cdc.training.plotting import plot_learning_curve
 
 RecipeFactory = Callable[[EnvBase], Recipe]
 # TorchRL logs every storage initialisation at INFO, which floods the progress bar.
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
+
+# Where runs checkpointed before the buffer moved into last.pt kept it.
+_LEGACY_BUFFER = "replay_buffer.pt"
 
 # Results written by the benchmarks are data, not code: a run that finishes while another run
 # has just appended to runs.jsonl was still produced by clean code.
@@ -103,9 +117,16 @@ class Trainer:
         self.algorithm = algorithm
         self.algorithm_config = algorithm_config
         self.command = command
-        self.resume = resume
         if resume and not (self.checkpoint_dir / "last.pt").is_file():
-            raise FileNotFoundError(f"--resume: no checkpoint in {self.checkpoint_dir}")
+            if not (self.out_dir / "config.json").is_file():
+                raise FileNotFoundError(f"--resume: {self.out_dir} holds no run")
+            print(
+                f"--resume: {self.out_dir} was stopped before its first checkpoint; "
+                "training it from the start with its saved configuration"
+            )
+            truncate_logs(self.out_dir, 0)
+            resume = False
+        self.resume = resume
         if not resume and (self.checkpoint_dir / "last.pt").exists():
             raise FileExistsError(
                 f"{self.out_dir} already holds a run; resume it with --resume or pick another --out"
@@ -124,9 +145,11 @@ class Trainer:
         self.best_eval_reward = -math.inf
         self.next_eval = config.eval_every
         self.train_seconds = 0.0
+        self._last_save = time.monotonic()
         if resume:
             self._restore()
             self._record_budget_change()
+            truncate_logs(self.out_dir, self.frames_done)
         else:
             self._write_config()
         self.curves = CurveWriter(self.out_dir / "curves.csv")
@@ -136,6 +159,7 @@ class Trainer:
             self.out_dir.name,
             config.wandb_project,
             self._full_config(),
+            resume_step=self.frames_done if resume else None,
         )
 
     def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
@@ -212,7 +236,14 @@ class Trainer:
             batch_start = time.perf_counter()
             for batch in collector:
                 frames = batch.numel()
-                info = self.recipe.learn(batch)
+                try:
+                    info = self.recipe.learn(batch)
+                except NonFiniteLossError as error:
+                    raise NonFiniteLossError(
+                        f"training stopped at frame {self.frames_done + frames:,}: {error}. "
+                        f"{self.checkpoint_dir / 'last.pt'} keeps the last good state; nothing "
+                        "was written from the failed update"
+                    ) from error
                 self.recipe.after_collection(frames)
                 if info and self.config.collector == "multisync":
                     # Workers only see weights in place under torchrl's non-atomic default,
@@ -247,6 +278,8 @@ class Trainer:
                         self.next_eval += self.config.eval_every
                     self._save("last.pt")
                     window_start, window_frames = time.perf_counter(), 0
+                elif time.monotonic() - self._last_save > self.config.checkpoint_every_seconds:
+                    self._save("last.pt")
                 batch_start = time.perf_counter()
         except KeyboardInterrupt:
             self._save("last.pt")
@@ -262,7 +295,8 @@ class Trainer:
         row = {"phase": "eval", "frames": self.frames_done}
         row.update({f"eval/{name}": stats["mean"] for name, stats in metrics.items()})
         self._log(row)
-        if metrics["reward"]["mean"] > self.best_eval_reward:
+        reward = metrics["reward"]["mean"]
+        if math.isfinite(reward) and reward > self.best_eval_reward:
             self.best_eval_reward = metrics["reward"]["mean"]
             self._save("best.pt", with_buffer=False)
         return metrics
@@ -285,9 +319,13 @@ class Trainer:
             "train_seconds": self.train_seconds,
             "rng": rng_state(),
         }
-        save_checkpoint(self.checkpoint_dir / name, payload)
         if with_buffer and self.config.save_buffer and isinstance(self.recipe, OffPolicyRecipe):
-            save_replay_buffer(self.recipe.replay_buffer, self.checkpoint_dir / "replay_buffer.pt")
+            payload["replay_buffer"] = replay_buffer_state(self.recipe.replay_buffer)
+        save_checkpoint(self.checkpoint_dir / name, payload)
+        if "replay_buffer" in payload:
+            (self.checkpoint_dir / _LEGACY_BUFFER).unlink(missing_ok=True)
+        if name == "last.pt":
+            self._last_save = time.monotonic()
 
     def _restore(self) -> None:
         state = load_checkpoint(self.checkpoint_dir / "last.pt", map_location=self.device)
@@ -297,9 +335,12 @@ class Trainer:
         self.next_eval = int(state["next_eval"])
         self.train_seconds = float(state["train_seconds"])
         set_rng_state(state["rng"])
-        buffer_path = self.checkpoint_dir / "replay_buffer.pt"
-        if isinstance(self.recipe, OffPolicyRecipe) and buffer_path.is_file():
-            load_replay_buffer(self.recipe.replay_buffer, buffer_path)
+        if isinstance(self.recipe, OffPolicyRecipe):
+            legacy = self.checkpoint_dir / _LEGACY_BUFFER
+            if "replay_buffer" in state:
+                restore_replay_buffer(self.recipe.replay_buffer, state["replay_buffer"])
+            elif legacy.is_file():
+                load_legacy_replay_buffer(self.recipe.replay_buffer, legacy)
 
     def _record_budget_change(self) -> None:
         """A resume with a new ``frames`` extends the run; config.json keeps the history."""

@@ -1,0 +1,199 @@
+"""Fault injection on tiny runs: SIGKILL and resume, corrupted checkpoints, NaN losses."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_cdc.objectives import CDCLoss
+from torchrl_cdc.training import cli
+from torchrl_cdc.training.buffer_io import replay_buffer_state
+from torchrl_cdc.training.checkpoint import load_checkpoint
+from torchrl_cdc.training.trainer import Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny(out: Path, *extra: str) -> list[str]:
+    return ["--preset", "tiny", "--out", str(out), "--logger", "csv", *extra]
+
+
+def assert_logs_increase_in_frames(out: Path) -> None:
+    with (out / "curves.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert rows
+    for phase in ("train", "eval"):
+        frames = [int(row["frames"]) for row in rows if row["phase"] == phase]
+        assert frames == sorted(set(frames)), f"{phase} rows not strictly increasing: {frames}"
+    scalar_files = list((out / "logs").glob("*/scalars/**/*.csv"))
+    assert scalar_files
+    for path in scalar_files:
+        steps = [int(line.split(",")[0]) for line in path.read_text().splitlines()]
+        assert steps == sorted(set(steps)), f"{path.name}: {steps}"
+
+
+def resume_trainer(out: Path) -> Trainer:
+    algorithm, train_config, algo_config, _ = cli.load_run_configs(out)
+    spec = cli.ALGORITHMS[algorithm]
+    return Trainer(
+        train_config,
+        lambda env: spec.recipe_cls(env, algo_config),
+        out,
+        algorithm=algorithm,
+        algorithm_config=algo_config.to_dict(),
+        resume=True,
+    )
+
+
+def test_sigkill_at_a_random_point_then_resume_finishes_the_run(tmp_path):
+    out = tmp_path / "run"
+    frames = 8_000
+    # Evaluations come only at the end, so the checkpoints that survive the kill are the
+    # wall-clock ones.
+    command = [
+        sys.executable,
+        str(ROOT / "examples" / "train_cdc.py"),
+        *tiny(out, "--frames", str(frames), "--eval-every", "100000"),
+        "--checkpoint-every-seconds",
+        "0.2",
+    ]
+    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(command, env=environment, stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not (out / "checkpoints" / "last.pt").exists() and process.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint within 120 s"
+        time.sleep(0.05)
+    time.sleep(random.uniform(0.0, 1.5))
+    if process.poll() is None:
+        process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    killed = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert 0 < killed["frames_done"] <= frames
+
+    report = cli.main(["cdc"], "test", ["--resume", str(out)])
+    assert report["frames"] == frames
+    saved_report = json.loads((out / "eval.json").read_text())
+    assert saved_report["frames"] == frames
+    assert all(math.isfinite(stats["mean"]) for stats in saved_report["metrics"].values())
+    assert_logs_increase_in_frames(out)
+
+
+def test_resume_drops_what_was_logged_after_the_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--eval-every", "1000"))
+    checkpoint = load_checkpoint(out / "checkpoints" / "last.pt")
+    # As a kill after more logging would leave it: rows past the checkpoint's frame.
+    with (out / "curves.csv").open("a", newline="") as handle:
+        handle.write("train,999999,1.0\n")
+    scalar = next((out / "logs").glob("*/scalars/train/fps.csv"))
+    scalar.write_text(scalar.read_text() + "999999,1.0\n")
+    trainer = resume_trainer(out)
+    assert trainer.frames_done == checkpoint["frames_done"]
+    assert "999999" not in (out / "curves.csv").read_text()
+    assert "999999" not in scalar.read_text()
+    assert_logs_increase_in_frames(out)
+
+
+def test_a_resumed_replay_buffer_has_the_same_contents_in_the_same_order(tmp_path):
+    out = tmp_path / "run"
+    # A buffer smaller than the run, so its write cursor has wrapped around.
+    args = tiny(out, "--frames", "3000", "--buffer-size", "1200")
+    parser = cli.build_parser(["cdc"], "test")
+    trainer = cli._new_trainer(parser.parse_args(args), ["cdc"], "test")
+    trainer.train()
+    before = replay_buffer_state(trainer.recipe.replay_buffer)
+    assert before["size"] == 1200
+    resumed = resume_trainer(out)
+    after = replay_buffer_state(resumed.recipe.replay_buffer)
+    assert after["size"] == before["size"]
+    assert sorted(after["data"]) == sorted(before["data"])
+    for key, value in before["data"].items():
+        torch.testing.assert_close(after["data"][key], value, rtol=0, atol=0)
+    # New transitions overwrite the oldest first, as they would have without the restart.
+    new = trainer.recipe.replay_buffer.storage[torch.arange(100)].exclude("index")
+    trainer.recipe.replay_buffer.extend(new.clone())
+    resumed.recipe.replay_buffer.extend(new.clone())
+    continued = replay_buffer_state(trainer.recipe.replay_buffer)["data"]
+    for key, value in replay_buffer_state(resumed.recipe.replay_buffer)["data"].items():
+        torch.testing.assert_close(value, continued[key], rtol=0, atol=0)
+
+
+def test_saved_buffer_of_a_24k_frame_run_is_small(tmp_path):
+    out = tmp_path / "run"
+    cli.main(
+        ["cdc"],
+        "test",
+        tiny(out, "--frames", "24000", "--num-envs", "100", "--eval-every", "100000"),
+    )
+    state = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert state["replay_buffer"]["size"] == 24_000
+    assert (out / "checkpoints" / "last.pt").stat().st_size < 50 * 2**20
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage"])
+def test_a_damaged_checkpoint_gives_a_clear_error(tmp_path, capsys, damage):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--frames", "1500", "--eval-every", "1000"))
+    (out / "eval.json").unlink()
+    last = out / "checkpoints" / "last.pt"
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 2] if damage == "truncate" else b"not a checkpoint" * 64)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["cdc"], "test", ["--resume", str(out)])
+    assert exit_info.value.code == 2
+    assert "truncated or corrupted" in capsys.readouterr().err
+
+
+def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    original_forward = CDCLoss.forward
+    calls = [0]
+
+    def poisoned_forward(self, tensordict):
+        losses = original_forward(self, tensordict)
+        calls[0] += 1
+        if calls[0] >= 15:  # after the checkpoint of the evaluation at 1,000 frames
+            losses["loss_value"] = losses["loss_value"] * float("nan")
+        return losses
+
+    monkeypatch.setattr(CDCLoss, "forward", poisoned_forward)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["cdc"], "test", tiny(out, "--eval-every", "1000"))
+    assert exit_info.value.code == 1
+    message = capsys.readouterr().err
+    assert "loss_value" in message and "frame" in message and "last.pt" in message
+    assert not (out / "eval.json").exists()
+    for name in ("last.pt", "best.pt"):
+        state = load_checkpoint(out / "checkpoints" / name)
+        assert state["frames_done"] == 1_000
+        assert all(torch.isfinite(p).all() for p in state["policy"].values())
+    last = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert all(
+        torch.isfinite(v).all()
+        for v in last["recipe"]["loss_module"].values()
+        if v.is_floating_point()
+    )
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_again_on_resume(tmp_path, capsys):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    # What a kill before the first checkpoint leaves: the configuration and some curves.
+    for path in (out / "checkpoints").iterdir():
+        path.unlink()
+    (out / "eval.json").unlink()
+    report = cli.main(["cdc"], "test", ["--resume", str(out)])
+    assert "before its first checkpoint" in capsys.readouterr().out
+    assert report["frames"] == 3_000
+    assert_logs_increase_in_frames(out)
