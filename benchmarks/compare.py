@@ -60,6 +60,25 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         f"cdc-delta{delta}": ("train_cdc.py", ["--delta", str(delta)])
         for delta in (0.01, 0.025, 0.075, 0.1)
     },
+    # The learning-efficiency screen (benchmarks/screen.py), each one change from the defaults.
+    "cdc-deep-phis": ("train_cdc.py", ["--strength-hidden-sizes", "64,64"]),
+    "cdc-raw-critic-input": ("train_cdc.py", ["--no-critic-encoder"]),
+    "cdc-tanh-q-head": ("train_cdc.py", ["--critic-head-sizes", "64"]),
+    "cdc-paper-shapes": (
+        "train_cdc.py",
+        ["--strength-hidden-sizes", "64,64", "--no-critic-encoder", "--critic-head-sizes", "64"],
+    ),
+    **{
+        f"cdc-time-step{step}": ("train_cdc.py", ["--time-step", str(step)]) for step in (0.01, 0.2)
+    },
+    "cdc-update-per-100-frames": ("train_cdc.py", ["--steps-per-batch", "1"]),
+    "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
+    "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),
+    "cdc-terminate-on-success": (
+        "train_cdc.py",
+        ["--scenario-kwarg", "terminate_on_success=True"],
+    ),
+    "cdc-discrete": ("train_cdc.py", ["--actions", "discrete"]),
 }
 BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
 SCALABLE_SIZE = {"navigation": 10, "formation": 10, "line": 10, "pack": 8}
@@ -79,10 +98,14 @@ def run_name(
     return name
 
 
-def recorded() -> set[str]:
+def load_records() -> list[dict]:
     if not RECORDS.exists():
-        return set()
-    return {json.loads(line)["run"] for line in RECORDS.read_text().splitlines() if line.strip()}
+        return []
+    return [json.loads(line) for line in RECORDS.read_text().splitlines() if line.strip()]
+
+
+def recorded() -> set[str]:
+    return {record["run"] for record in load_records()}
 
 
 class RunClaimed(RuntimeError):

@@ -1,0 +1,204 @@
+"""The learning-efficiency screen: one change at a time from CDC's defaults, cheaply measured.
+
+Each candidate is a ``compare.py`` variant run on Formation and Line (N = 4) for 1.5M frames
+with 2 seeds, against the defaults (variant ``cdc``) on the same seeds. A candidate is scored
+by its greedy evaluation reward at 1M and 1.5M frames and the frame where it first leaves the
+task's plateau (the first evaluation above the threshold), read from each run's committed
+``curves.csv``; a run at the full 2.5M budget counts too, read at the same frames.
+
+    python benchmarks/screen.py --run            # train what is missing (resumable), then report
+    python benchmarks/screen.py                  # only the report: results/screen.{md,json}
+    python benchmarks/screen.py --run --candidates cdc-deep-phis --scenarios line --jobs 2
+
+Groups follow the learning-efficiency issue: (a) phi_s depth, (b) the critic's input encoder
+and Q head, (c) the stable-time grid, (d) update interleaving, (e) gradient clip and action
+penalty, (f) termination on success, (g) discrete actions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import compare  # noqa: E402
+from common import RESULTS, write_result  # noqa: E402
+from plateau_escape import escape_frame  # noqa: E402
+
+from torchrl_cdc.training.loggers import read_curves  # noqa: E402
+
+CANDIDATES: dict[str, tuple[str, str]] = {
+    "cdc": ("defaults", "one linear phi_s; critic with Linear+ReLU encoder and linear Q head"),
+    "cdc-deep-phis": ("a", "phi_s with two hidden layers of 64 (the paper's text)"),
+    "cdc-raw-critic-input": ("b", "critic without the input encoder"),
+    "cdc-tanh-q-head": ("b", "critic's Q head a 64-unit Tanh MLP"),
+    "cdc-paper-shapes": ("a+b", "all three of the paper's shapes (the earlier defaults)"),
+    "cdc-time-step0.01": ("c", "stable-time grid spaced 0.01"),
+    "cdc-time-step0.2": ("c", "stable-time grid spaced 0.2"),
+    "cdc-integer-times": ("c", "stable-time grid on integer times"),
+    "cdc-update-per-100-frames": ("d", "1 update after every 100 frames (not 10 per 1,000)"),
+    "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
+    "cdc-no-grad-clip": ("e", "no gradient clip"),
+    "cdc-no-action-penalty": ("e", "no action penalty"),
+    "cdc-terminate-on-success": ("f", "episodes end on success"),
+    "cdc-discrete": ("g", "discrete actions (Gumbel-softmax)"),
+}
+SCREEN_FRAMES = 1_500_000
+SCREEN_SEEDS = (0, 1)
+SCENARIOS = ("formation", "line")
+N_AGENTS = 4
+READ_AT = (1_000_000, 1_500_000)
+PLATEAU_THRESHOLD = {"formation": -12.0, "line": -12.0}
+# The records made before the shapes changed are, setting for setting, ``cdc-paper-shapes``
+# runs: the screen reads them instead of training that candidate again.
+ARCHIVED = {
+    "cdc-paper-shapes": (RESULTS / "archive" / "runs_v3_deep_phis_raw_critic", "cdc"),
+}
+
+
+def screen_records() -> list[tuple[dict, Path]]:
+    """Every usable record with its run's committed curves: current, then archived ones."""
+    pairs = [(record, RESULTS / "runs" / record["run"]) for record in compare.load_records()]
+    for variant, (folder, archived_variant) in ARCHIVED.items():
+        lines = folder.with_suffix(".jsonl").read_text().splitlines()
+        for record in map(json.loads, filter(str.strip, lines)):
+            if record["variant"] == archived_variant:
+                pairs.append(({**record, "variant": variant}, folder / record["run"]))
+    return pairs
+
+
+def eval_reward_at(curves_csv: Path, frames: int) -> float | None:
+    """The greedy evaluation reward logged at ``frames`` (``None`` if the run stopped earlier)."""
+    for row in read_curves(curves_csv):
+        if row["phase"] == "eval" and int(row["frames"]) == frames and row.get("eval/reward"):
+            return float(row["eval/reward"])
+    return None
+
+
+def screen_rows(records: list[tuple[dict, Path]], seeds: tuple[int, ...]) -> list[dict]:
+    rows = []
+    for scenario in SCENARIOS:
+        for variant, (group, change) in CANDIDATES.items():
+            runs = {
+                record["seed"]: run_dir / "curves.csv"
+                for record, run_dir in records
+                if (record["variant"], record["scenario"], record["n_agents"])
+                == (variant, scenario, N_AGENTS)
+                and record["seed"] in seeds
+                and not record.get("extended_from")
+            }
+            if not runs:
+                continue
+            row = {"scenario": scenario, "variant": variant, "group": group, "change": change}
+            row["seeds"] = sorted(runs)
+            curves = [runs[seed] for seed in row["seeds"]]
+            for frames in READ_AT:
+                row[f"reward_at_{frames}"] = [eval_reward_at(path, frames) for path in curves]
+            row["escape_frames"] = [
+                escape_frame(path, PLATEAU_THRESHOLD[scenario]) for path in curves
+            ]
+            rows.append(row)
+    return rows
+
+
+def _fmt_values(values: list) -> str:
+    present = [v for v in values if v is not None]
+    if not present:
+        return "–"
+    mean = statistics.fmean(present)
+    each = ", ".join("–" if v is None else f"{v:.1f}" for v in values)
+    return f"{mean:.2f} ({each})"
+
+
+def _fmt_frames(values: list) -> str:
+    return ", ".join("never" if v is None else f"{v / 1e6:.1f}M" for v in values)
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [
+        "# Learning-efficiency screen (Formation and Line, N = 4)",
+        "",
+        f"Written by `python benchmarks/screen.py`. Greedy evaluation reward (mean over seeds, "
+        f"then each seed) at 1M and 1.5M frames and the first evaluation above "
+        f"{PLATEAU_THRESHOLD['formation']} (plateau escape). Seeds {list(SCREEN_SEEDS)}; each "
+        "row changes one thing from the defaults (`cdc`).",
+        "",
+    ]
+    for scenario in SCENARIOS:
+        chosen = [row for row in rows if row["scenario"] == scenario]
+        if not chosen:
+            continue
+        lines += [
+            f"## {scenario.capitalize()}",
+            "",
+            "| group | variant | change | seeds | reward at 1M | reward at 1.5M | escape |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for row in chosen:
+            lines.append(
+                f"| {row['group']} | `{row['variant']}` | {row['change']} | "
+                f"{', '.join(map(str, row['seeds']))} | {_fmt_values(row['reward_at_1000000'])} | "
+                f"{_fmt_values(row['reward_at_1500000'])} | {_fmt_frames(row['escape_frames'])} |"
+            )
+        lines.append("")
+    missing = [
+        f"`{variant}` on {scenario}"
+        for scenario in SCENARIOS
+        for variant in CANDIDATES
+        if not any(r["scenario"] == scenario and r["variant"] == variant for r in rows)
+    ]
+    if missing:
+        lines += ["Not run yet: " + ", ".join(missing) + ".", ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--run", action="store_true", help="train the missing runs first")
+    parser.add_argument(
+        "--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES)
+    )
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(SCREEN_SEEDS))
+    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--runs-dir", type=Path, default=compare.ROOT / "runs" / "compare")
+    args = parser.parse_args()
+    if args.run:
+        done = compare.recorded() | {
+            compare.run_name(record["variant"], record["scenario"], N_AGENTS, record["seed"])
+            for record, _ in screen_records()
+        }
+        pending = [
+            (variant, scenario, N_AGENTS, seed, SCREEN_FRAMES)
+            for scenario in args.scenarios
+            for variant in args.candidates
+            for seed in args.seeds
+            if not _has_run(done, variant, scenario, seed)
+        ]
+        print(f"{len(pending)} pending screen runs")
+        failed = compare.run_pending(pending, args.runs_dir, [], False, args.jobs)
+        if failed:
+            print(f"{len(failed)} runs failed: {', '.join(failed)}")
+    rows = screen_rows(screen_records(), tuple(args.seeds))
+    (RESULTS / "screen.md").write_text(markdown(rows))
+    path = write_result("screen.json", {"frames": SCREEN_FRAMES, "rows": rows})
+    print(markdown(rows))
+    print(f"wrote {path} and {RESULTS / 'screen.md'}")
+
+
+def _has_run(done: set[str], variant: str, scenario: str, seed: int) -> bool:
+    """A screen run, or a full-budget run that has passed the screen's frames."""
+    return any(
+        compare.run_name(variant, scenario, N_AGENTS, seed, frames) in done
+        for frames in (SCREEN_FRAMES, compare.default_frames(scenario, N_AGENTS))
+    )
+
+
+if __name__ == "__main__":
+    main()

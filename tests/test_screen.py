@@ -1,0 +1,50 @@
+"""benchmarks/screen.py: reading each candidate's curves at the screen's frames."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_screen():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location("screen", ROOT / "benchmarks" / "screen.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def write_curves(path: Path, rewards: dict[int, float]) -> Path:
+    path.mkdir(parents=True)
+    lines = ["phase,frames,train/fps,eval/reward"]
+    for frames, reward in rewards.items():
+        lines += [f"train,{frames},100.0,", f"eval,{frames},,{reward}"]
+    (path / "curves.csv").write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_screen_rows_read_rewards_and_escape_per_seed(tmp_path):
+    screen = load_screen()
+    fast = write_curves(tmp_path / "a", {500_000: -20.0, 1_000_000: -10.0, 1_500_000: -5.0})
+    slow = write_curves(tmp_path / "b", {1_000_000: -19.0, 1_500_000: -15.0})
+    stopped = write_curves(tmp_path / "c", {1_000_000: -18.0})
+    record = {"variant": "cdc", "scenario": "formation", "n_agents": 4}
+    records = [
+        ({**record, "seed": 1}, slow),
+        ({**record, "seed": 0}, fast),
+        ({**record, "seed": 2}, stopped),  # not a screen seed
+        ({**record, "variant": "cdc-discrete", "seed": 0, "extended_from": "x"}, fast),
+    ]
+    rows = screen.screen_rows(records, (0, 1))
+    assert len(rows) == 1
+    row = rows[0]
+    assert row["seeds"] == [0, 1]
+    assert row["reward_at_1000000"] == [-10.0, -19.0]
+    assert row["reward_at_1500000"] == [-5.0, -15.0]
+    assert row["escape_frames"] == [1_000_000, None]
+    table = screen.markdown(rows)
+    assert "-14.50 (-10.0, -19.0)" in table and "1.0M, never" in table
+    assert "`cdc-discrete` on formation" in table  # listed as not run
