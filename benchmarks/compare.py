@@ -8,6 +8,9 @@ and the exact command) and copies its ``eval.json``, ``curves.csv`` and ``learni
 to ``benchmarks/results/runs/<run name>/``. The paper's protocol: 3 seeds; basic sizes at 2.5M
 frames, scalable sizes at 1.5M.
 
+``--ray [ADDRESS]`` runs the same grid on a Ray cluster instead, one task per run (see
+:func:`run_pending_on_ray` and the README's "Running on a cluster").
+
 Several ``compare.py`` processes may share a runs directory (say, one per core or machine on
 a shared disk): each run is claimed with a ``<run name>.lock`` file there, so two processes
 never train the same run, and a run another process has recorded meanwhile is not recorded
@@ -165,13 +168,34 @@ def run_one(
 
     ``threads`` caps the run's torch/OpenMP threads (``OMP_NUM_THREADS``), for parallel jobs.
     """
+    trained = train_run(variant, scenario, n_agents, seed, frames, runs_dir, extra, extend, threads)
+    return make_record(trained, variant, scenario, n_agents, seed, frames, extra)
+
+
+def train_run(
+    variant: str,
+    scenario: str,
+    n_agents: int,
+    seed: int,
+    frames: int,
+    runs_dir: Path,
+    extra: list[str],
+    extend: bool = False,
+    threads: int | None = None,
+) -> dict:
+    """Train or resume the run in ``runs_dir/<name>`` until it has an ``eval.json``.
+
+    What both backends run: the local thread pool and a Ray task (which may be retried after
+    its worker died, and then resumes from the run's last checkpoint). Returns where the run
+    is and how it was trained, for :func:`make_record`.
+    """
     script, flags = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
-    out = runs_dir / name
+    out = Path(runs_dir) / name
     extended_from = None
     if extend and not out.exists():
         extended_from = _start_from_shorter_run(
-            runs_dir / run_name(variant, scenario, n_agents, seed), out, frames
+            Path(runs_dir) / run_name(variant, scenario, n_agents, seed), out, frames
         )
     command = [
         sys.executable,
@@ -188,7 +212,7 @@ def run_one(
         "--no-progress-bar",
         *extra,
     ]
-    if (out / "checkpoints" / "last.pt").exists() and not (out / "eval.json").exists():
+    if (out / "config.json").exists() and not (out / "eval.json").exists():
         command = [sys.executable, str(ROOT / "examples" / script), "--resume", str(out)]
         command += ["--frames", str(frames), "--no-progress-bar"]
     else:
@@ -198,7 +222,39 @@ def run_one(
         environment = dict(os.environ)
         if threads is not None:
             environment["OMP_NUM_THREADS"] = str(threads)
-        subprocess.run(command, check=True, cwd=ROOT, env=environment)
+        subprocess.run(command, check=True, cwd=ROOT, env=environment, preexec_fn=_die_with_parent)
+    return {
+        "run": name,
+        "out": str(out),
+        "command": command,
+        "extended_from": extended_from,
+        "wall_seconds": round(time.time() - start, 1),
+    }
+
+
+def _die_with_parent() -> None:
+    """Linux: the trainer is killed with the process that started it (a Ray worker, say), so a
+    retried task never finds the previous attempt still writing to the same run directory."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+
+def make_record(
+    trained: dict,
+    variant: str,
+    scenario: str,
+    n_agents: int,
+    seed: int,
+    frames: int,
+    extra: list[str],
+) -> dict:
+    """Copy a finished run's artefacts to ``benchmarks/results/runs/`` and build its record."""
+    name, out = trained["run"], Path(trained["out"])
+    extended_from = trained["extended_from"]
     report = json.loads((out / "eval.json").read_text())
     saved = RESULTS / "runs" / name
     saved.mkdir(parents=True, exist_ok=True)
@@ -213,7 +269,7 @@ def run_one(
         "n_agents": n_agents,
         "seed": seed,
         "frames": report["frames"],
-        "wall_seconds": round(time.time() - start, 1),
+        "wall_seconds": trained["wall_seconds"],
         "train_seconds": report["train_seconds"],
         "frames_per_second": report["frames_per_second"],
         "code_version": report["code_version"],
@@ -231,16 +287,16 @@ def run_one(
                 *(["--", *extra] if extra else []),
             ]
         ),
-        "command": shlex.join(
-            [
-                "python",
-                *[
-                    str(Path(c).relative_to(ROOT)) if c.startswith(str(ROOT)) else c
-                    for c in command[1:]
-                ],
-            ]
-        ),
+        "command": shlex.join(["python", *map(_relative, trained["command"][1:])]),
     }
+
+
+def _relative(argument: str) -> str:
+    """Paths inside the repository are recorded relative to it, never as this machine's."""
+    path = Path(argument)
+    if path.is_absolute() and path.is_relative_to(ROOT):
+        return str(path.relative_to(ROOT))
+    return argument
 
 
 def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None:
@@ -294,6 +350,21 @@ def main() -> None:
         default=1,
         help="runs trained at once; each then gets OMP_NUM_THREADS = CPU count // jobs",
     )
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run every run as a Ray task: on the cluster at ADDRESS (e.g. ray://head:10001 or "
+        "auto), or without ADDRESS on RAY_ADDRESS's cluster or a new local Ray",
+    )
+    parser.add_argument(
+        "--cpus-per-run",
+        type=int,
+        default=1,
+        help="with --ray: CPUs each run reserves, and its OMP_NUM_THREADS",
+    )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
     args = parser.parse_args()
@@ -313,7 +384,12 @@ def main() -> None:
         print(" ", run_name(variant, scenario, n_agents, seed, frames))
     if args.dry_run:
         return
-    failed = run_pending(pending, args.runs_dir, extra, args.extend, args.jobs)
+    if args.ray is not None:
+        failed = run_pending_on_ray(
+            pending, args.runs_dir, extra, args.extend, args.ray or None, args.cpus_per_run
+        )
+    else:
+        failed = run_pending(pending, args.runs_dir, extra, args.extend, args.jobs)
     if failed:
         raise SystemExit(f"{len(failed)} runs failed (rerun to resume them): {', '.join(failed)}")
 
@@ -371,11 +447,69 @@ def run_pending(
             if record is None:
                 print(f"{name}: already recorded by another process")
                 continue
-            with RECORDS.open("a") as handle:
-                handle.write(json.dumps(record) + "\n")
-            metric = record["primary_metric"]
-            print(f"{name}: {metric} = {record['metrics'][metric]}")
+            append_record(record)
     return failed
+
+
+def run_pending_on_ray(
+    pending: list[tuple[str, str, int, int, int]],
+    runs_dir: Path,
+    extra: list[str],
+    extend: bool,
+    address: str | None,
+    cpus_per_run: int = 1,
+    max_retries: int = 3,
+) -> list[str]:
+    """Train the pending runs as Ray tasks; return the names of those that failed.
+
+    Each task reserves ``cpus_per_run`` CPUs and runs its trainer with as many threads. A task
+    whose worker dies (a node lost, a process killed) is retried up to ``max_retries`` times
+    and resumes from the run's last checkpoint, so ``runs_dir`` must be storage that every
+    node sees at the same path. A run that fails by itself (a bad flag, a non-finite loss) is
+    not retried. The driver alone copies artefacts and appends to ``runs.jsonl``.
+    """
+    import ray
+
+    if cpus_per_run < 1:
+        raise SystemExit(f"--cpus-per-run must be at least 1, got {cpus_per_run}")
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    if __name__ in sys.modules and __name__ != "__main__":
+        # By value, as a script's functions are: workers need not find this file to import it.
+        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    task = ray.remote(train_run).options(
+        num_cpus=cpus_per_run, max_retries=max_retries, retry_exceptions=False
+    )
+    futures = {
+        task.remote(*run, Path(runs_dir).resolve(), extra, extend, cpus_per_run): run
+        for run in pending
+    }
+    failed: list[str] = []
+    remaining = list(futures)
+    while remaining:
+        ready, remaining = ray.wait(remaining, num_returns=1)
+        run = futures[ready[0]]
+        name = run_name(*run)
+        try:
+            trained = ray.get(ready[0])
+        except ray.exceptions.RayError as error:
+            print(f"{name}: failed ({type(error).__name__}: {str(error).splitlines()[0]})")
+            failed.append(name)
+            continue
+        if name in recorded():  # a second driver on the same grid got there first
+            print(f"{name}: already recorded by another process")
+            continue
+        append_record(make_record(trained, *run, extra))
+    return failed
+
+
+def append_record(record: dict) -> None:
+    """Only the driver writes ``runs.jsonl``, one line per finished run."""
+    RECORDS.parent.mkdir(parents=True, exist_ok=True)
+    with RECORDS.open("a") as handle:
+        handle.write(json.dumps(record) + "\n")
+    metric = record["primary_metric"]
+    print(f"{record['run']}: {metric} = {record['metrics'][metric]}")
 
 
 if __name__ == "__main__":

@@ -195,6 +195,20 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
     return report
 
 
+def trainer_from_flags(
+    algorithms: list[str], argv: list[str], **trainer_options: Any
+) -> Trainer:
+    """A new run's :class:`Trainer` from command-line flags, as ``main`` builds it.
+
+    ``trainer_options`` go to the trainer (e.g. ``on_eval`` for a hyperparameter search).
+    """
+    parser = build_parser(algorithms, "")
+    args = parser.parse_args(argv)
+    if len(algorithms) > 1 and args.algorithm is None:
+        raise ValueError(f"--algorithm is required (one of {', '.join(algorithms)})")
+    return _new_trainer(args, algorithms, shlex.join(argv), **trainer_options)
+
+
 def format_report(report: dict[str, Any], out_dir: Path) -> str:
     lines = [
         f"{report['algorithm']} on {report['scenario']} (N={report['n_agents']}, seed "
@@ -209,7 +223,9 @@ def format_report(report: dict[str, Any], out_dir: Path) -> str:
     return "\n".join(lines)
 
 
-def _new_trainer(args: argparse.Namespace, algorithms: list[str], command: str) -> Trainer:
+def _new_trainer(
+    args: argparse.Namespace, algorithms: list[str], command: str, **trainer_options: Any
+) -> Trainer:
     algorithm = getattr(args, "algorithm", None) or algorithms[0]
     spec = ALGORITHMS[algorithm]
     values = dict(getattr(spec.recipe_cls, "train_defaults", {}))
@@ -231,6 +247,7 @@ def _new_trainer(args: argparse.Namespace, algorithms: list[str], command: str) 
         algorithm=algorithm,
         algorithm_config=algo_config.to_dict(),
         command=command,
+        **trainer_options,
     )
 
 

@@ -106,8 +106,12 @@ class Trainer:
         algorithm_config: dict[str, Any],
         resume: bool = False,
         command: str = "",
+        on_eval: Callable[[int, dict[str, dict[str, float]]], None] | None = None,
     ) -> None:
+        """``on_eval(frames, metrics)`` is called after every periodic evaluation (a
+        hyperparameter search reports them to its scheduler, which may stop the run there)."""
         config.validate()
+        self.on_eval = on_eval
         # Taken once, when this process has loaded the code: the checkout may move on (a commit,
         # a pull) while a long run trains, and the records must name the code that ran.
         self.code_version = code_version()
@@ -299,6 +303,8 @@ class Trainer:
         if math.isfinite(reward) and reward > self.best_eval_reward:
             self.best_eval_reward = metrics["reward"]["mean"]
             self._save("best.pt", with_buffer=False)
+        if self.on_eval is not None:
+            self.on_eval(self.frames_done, metrics)
         return metrics
 
     def _log(self, row: dict[str, Any]) -> None:

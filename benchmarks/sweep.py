@@ -1,0 +1,200 @@
+"""A hyperparameter search over CDC's flags with Ray Tune, stopped early by ASHA.
+
+Each trial is one ``train_cdc.py`` run (same task, budget and seed, its own sampled flags)
+trained in a Ray worker; the trainer reports every greedy evaluation, and ASHA stops the trials
+whose evaluation reward falls behind at each rung. The best configuration is written as a
+``train_cdc.py`` command line, with every trial's result, to
+``benchmarks/results/sweep_<task>_N<n>.{json,md}``.
+
+    python benchmarks/sweep.py --scenario formation --n-agents 4 --samples 16 --frames 1500000
+    python benchmarks/sweep.py --ray-address auto ...   # on a running cluster
+    python benchmarks/sweep.py ... --resume             # continue an interrupted search
+
+Trials and their checkpoints live under ``--storage`` (default ``runs/sweeps``); on a cluster
+that must be storage every node sees.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import RESULTS, write_result  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def search_space() -> dict[str, Any]:
+    """CDC flags to search (names as in ``train_cdc.py``, underscores for dashes)."""
+    from ray import tune
+
+    return {
+        "lr_actor": tune.loguniform(3e-5, 1e-3),
+        "lr_critic": tune.loguniform(3e-4, 3e-3),
+        "tau": tune.choice([0.005, 0.01, 0.02]),
+        "delta": tune.choice([0.01, 0.025, 0.05, 0.1]),
+    }
+
+
+def flags_of(config: dict[str, Any]) -> list[str]:
+    return [part for name, value in config.items() for part in (_flag(name), str(value))]
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def base_flags(args: argparse.Namespace) -> list[str]:
+    return [
+        *("--scenario", args.scenario, "--n-agents", str(args.n_agents)),
+        *("--frames", str(args.frames), "--seed", str(args.seed)),
+        *("--eval-every", str(args.eval_every), "--logger", "none", "--no-progress-bar"),
+        *args.extra,
+    ]
+
+
+def trainable(config: dict[str, Any], fixed: list[str]) -> None:
+    """One trial: train in this worker, reporting each evaluation to Tune."""
+    from ray import tune
+
+    from torchrl_cdc.training.cli import trainer_from_flags
+
+    def report(frames: int, metrics: dict[str, dict[str, float]]) -> None:
+        tune.report({"frames": frames, "eval_reward": metrics["reward"]["mean"]})
+
+    out = Path(tune.get_context().get_trial_dir()) / "run"
+    trainer = trainer_from_flags(
+        ["cdc"], [*fixed, *flags_of(config), "--out", str(out)], on_eval=report
+    )
+    trainer.train()
+
+
+def run_search(args: argparse.Namespace):
+    import ray
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler
+
+    if not ray.is_initialized():
+        ray.init(address=args.ray_address, include_dashboard=False, log_to_driver=False)
+    storage = args.storage.resolve()
+    name = f"cdc_{args.scenario}_N{args.n_agents}"
+    resources = tune.with_resources(
+        tune.with_parameters(trainable, fixed=base_flags(args)), {"cpu": args.cpus_per_trial}
+    )
+    experiment = storage / name
+    if args.resume and tune.Tuner.can_restore(str(experiment)):
+        tuner = tune.Tuner.restore(str(experiment), trainable=resources, resume_errored=True)
+    else:
+        tuner = tune.Tuner(
+            resources,
+            param_space=search_space(),
+            tune_config=tune.TuneConfig(
+                metric="eval_reward",
+                mode="max",
+                num_samples=args.samples,
+                scheduler=ASHAScheduler(
+                    time_attr="frames",
+                    max_t=args.frames,
+                    grace_period=min(args.grace_frames, args.frames),
+                    reduction_factor=2,
+                ),
+            ),
+            run_config=tune.RunConfig(name=name, storage_path=str(storage), verbose=0),
+        )
+    return tuner.fit()
+
+
+def summarise(results, args: argparse.Namespace) -> dict[str, Any]:
+    trials = []
+    for result in results:
+        history = result.metrics_dataframe
+        rewards = [] if history is None or history.empty else history["eval_reward"].tolist()
+        trials.append(
+            {
+                "config": dict(result.config),
+                "best_eval_reward": max(rewards) if rewards else None,
+                "frames_reached": int(result.metrics.get("frames", 0)) if result.metrics else 0,
+                "error": None if result.error is None else str(result.error).splitlines()[0],
+            }
+        )
+    finished = [t for t in trials if t["best_eval_reward"] is not None]
+    if not finished:
+        raise SystemExit("no trial reported an evaluation; see the errors above")
+    trials.sort(key=lambda t: -1e9 if t["best_eval_reward"] is None else t["best_eval_reward"])
+    trials.reverse()
+    best = trials[0]
+    command = shlex.join(
+        [
+            "python",
+            "examples/train_cdc.py",
+            *("--scenario", args.scenario, "--n-agents", str(args.n_agents)),
+            *args.extra,
+            *flags_of(best["config"]),
+        ]
+    )
+    return {"best_command": command, "best": best, "trials": trials}
+
+
+def markdown(summary: dict[str, Any], args: argparse.Namespace) -> str:
+    names = list(summary["best"]["config"])
+    lines = [
+        f"# CDC hyperparameter search: {args.scenario}, N = {args.n_agents}",
+        "",
+        f"Written by `python benchmarks/sweep.py` ({args.samples} trials, ASHA on the greedy "
+        f"evaluation reward, up to {args.frames:,} frames, seed {args.seed}).",
+        "",
+        "Best configuration:",
+        "",
+        "```bash",
+        summary["best_command"],
+        "```",
+        "",
+        "| " + " | ".join(names) + " | best eval reward | frames reached |",
+        "|" + "---|" * (len(names) + 2),
+    ]
+    for trial in summary["trials"]:
+        cells = [f"{trial['config'][name]:.3g}" for name in names]
+        reward = trial["best_eval_reward"]
+        lines.append(
+            "| "
+            + " | ".join(cells)
+            + f" | {'–' if reward is None else f'{reward:.2f}'} | {trial['frames_reached']:,} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--scenario", default="formation")
+    parser.add_argument("--n-agents", type=int, default=4)
+    parser.add_argument("--frames", type=int, default=1_500_000)
+    parser.add_argument("--eval-every", type=int, default=100_000)
+    parser.add_argument("--grace-frames", type=int, default=500_000, help="ASHA's first rung")
+    parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cpus-per-trial", type=int, default=1)
+    parser.add_argument("--ray-address", default=None, help="a running cluster (default: local)")
+    parser.add_argument("--storage", type=Path, default=ROOT / "runs" / "sweeps")
+    parser.add_argument("--output-dir", type=Path, default=RESULTS)
+    parser.add_argument("--resume", action="store_true", help="continue the search in --storage")
+    parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every trial")
+    args = parser.parse_args(argv)
+    args.extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    summary = summarise(run_search(args), args)
+    stem = f"sweep_{args.scenario}_N{args.n_agents}"
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    (args.output_dir / f"{stem}.md").write_text(markdown(summary, args))
+    write_result(args.output_dir.resolve() / f"{stem}.json", summary)
+    print(summary["best_command"])
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,135 @@
+"""The Ray backends on a local Ray with 2 CPUs: compare.py's grid and sweep.py's search."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import ray
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--preset", "tiny"]
+
+
+def load(name: str):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def compare_into(results: Path):
+    compare = load("compare")
+    compare.RESULTS, compare.RECORDS = results, results / "runs.jsonl"
+    return compare
+
+
+def records(compare) -> list[dict]:
+    return [json.loads(line) for line in compare.RECORDS.read_text().splitlines()]
+
+
+def test_a_ray_grid_writes_the_records_the_local_backend_writes(tmp_path, local_ray):
+    pending = [("cdc", "formation", 4, seed, 3_000) for seed in (0, 1)]
+    on_ray = compare_into(tmp_path / "ray")
+    assert on_ray.run_pending_on_ray(pending, tmp_path / "ray_runs", TINY, False, None) == []
+    local = compare_into(tmp_path / "local")
+    assert local.run_pending(pending, tmp_path / "local_runs", TINY, False, jobs=1) == []
+    ray_records = {r["run"]: r for r in records(on_ray)}
+    local_records = {r["run"]: r for r in records(local)}
+    assert sorted(ray_records) == sorted(local_records) == [
+        "cdc_formation_N4_s0_f3000",
+        "cdc_formation_N4_s1_f3000",
+    ]
+    for name, record in ray_records.items():
+        assert sorted(record) == sorted(local_records[name])
+        assert record["frames"] == local_records[name]["frames"] == 3_000
+        assert sorted(record["metrics"]) == sorted(local_records[name]["metrics"])
+        assert (tmp_path / "ray" / "runs" / name / "eval.json").is_file()
+    # Submitting the same grid again finds nothing pending.
+    assert {on_ray.run_name(*run) for run in pending} <= on_ray.recorded()
+
+
+def _trainer_of(run_dir: Path) -> int | None:
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            command = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"train_cdc.py" in b" ".join(command) and str(run_dir).encode() in command:
+            return int(entry.name)
+    return None
+
+
+def _parent_of(pid: int) -> int:
+    status = Path(f"/proc/{pid}/status").read_text()
+    return int(next(line.split()[1] for line in status.splitlines() if line.startswith("PPid")))
+
+
+def test_a_killed_worker_is_retried_and_its_run_resumes(tmp_path, local_ray):
+    compare = compare_into(tmp_path / "results")
+    runs_dir = tmp_path / "runs"
+    run = ("cdc", "formation", 4, 0, 8_000)
+    out = runs_dir / compare.run_name(*run)
+    flags = [*TINY, "--eval-every", "100000", "--checkpoint-every-seconds", "0.2"]
+    failed: list[list[str]] = []
+    driver = threading.Thread(
+        target=lambda: failed.append(
+            compare.run_pending_on_ray([run], runs_dir, flags, False, None)
+        )
+    )
+    driver.start()
+    deadline = time.monotonic() + 240
+    while not (out / "checkpoints" / "last.pt").exists():
+        assert time.monotonic() < deadline, "the run wrote no checkpoint"
+        time.sleep(0.1)
+    trainer = _trainer_of(out)
+    assert trainer is not None
+    worker = _parent_of(trainer)
+    os.kill(worker, signal.SIGKILL)  # the Ray worker; the trainer dies with it
+    driver.join(timeout=300)
+    assert not driver.is_alive()
+    assert failed == [[]]
+    lines = records(compare)
+    assert [r["run"] for r in lines] == [compare.run_name(*run)]
+    assert lines[0]["frames"] == 8_000
+    with (out / "curves.csv").open() as handle:
+        train_frames = [int(r["frames"]) for r in csv.DictReader(handle) if r["phase"] == "train"]
+    assert train_frames == sorted(set(train_frames))
+
+
+def test_a_four_trial_sweep_writes_its_best_command_line(tmp_path, local_ray):
+    sweep = load("sweep")
+    summary = sweep.main(
+        [
+            *("--samples", "4", "--frames", "2000", "--eval-every", "1000"),
+            *("--grace-frames", "1000", "--storage", str(tmp_path / "storage")),
+            *("--output-dir", str(tmp_path / "results"), "--", *TINY),
+        ]
+    )
+    assert len(summary["trials"]) == 4
+    command = summary["best_command"]
+    assert command.startswith("python examples/train_cdc.py --scenario formation --n-agents 4")
+    for flag in ("--lr-actor", "--lr-critic", "--tau", "--delta"):
+        assert flag in command
+    table = (tmp_path / "results" / "sweep_formation_N4.md").read_text()
+    assert command in table and table.count("\n| ") == 5  # header and 4 trials
+    saved = json.loads((tmp_path / "results" / "sweep_formation_N4.json").read_text())
+    assert saved["best_command"] == command
