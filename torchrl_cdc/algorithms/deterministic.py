@@ -36,8 +36,8 @@ class DeterministicActorCriticConfig:
     sigma_end: float = 0.3
     sigma_anneal_frames: int = 1_000_000
     # Lowe et al.'s MADDPG code penalises the actor's squared pre-activations by 1e-3; without
-    # it the tanh head saturates on Formation (70% of greedy pre-activations beyond |x| = 2
-    # after 1M frames) and the actor's gradient vanishes.
+    # it the tanh head saturates on Formation (most greedy pre-activations far out in its tails)
+    # and the actor's gradient vanishes.
     action_penalty: float = 1e-3
     schedule: OffPolicySchedule = field(default_factory=OffPolicySchedule)
 

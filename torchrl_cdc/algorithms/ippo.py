@@ -16,7 +16,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import Bounded, LazyTensorStorage, OneHot, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, OneHotCategorical, ProbabilisticActor, TanhNormal
@@ -77,8 +77,8 @@ class IPPORecipe(Recipe):
         observation_dim = env.observation_spec[KEYS["observation"]].shape[-1]
         action_spec = env.full_action_spec[KEYS["action"]]
         n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
-        discrete = type(action_spec).__name__ == "OneHot"
-        if not discrete and type(action_spec).__name__ not in ("Bounded", "BoundedContinuous"):
+        discrete = isinstance(action_spec, OneHot)
+        if not discrete and not isinstance(action_spec, Bounded):
             raise ValueError(f"IPPO supports Bounded or OneHot action specs, got {action_spec}")
 
         if discrete:

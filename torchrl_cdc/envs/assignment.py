@@ -11,12 +11,11 @@ that step over thousands of vectorised environments, so this module solves a bat
 * ``"scipy"``: ``linear_sum_assignment`` per problem (any ``N``, a Python loop over the batch).
 
 ``"auto"`` picks, on the CPU, brute force for ``N <= 4``, the subset DP for ``N <= 6`` and
-scipy beyond. Measured by ``benchmarks/env_throughput.py`` on a shared 2-core CPU with 1024
-problems and one torch thread: 0.1-0.25 ms for brute force at ``N <= 4`` against 1.2-1.4 ms for
-scipy; 1.0-1.7 ms for the DP at ``N = 5, 6`` against 1.7-2.4 ms for scipy; at ``N = 10`` about
-3 ms for scipy against 45 ms for the DP, whose ``N * 2^(N-1)`` work outgrows scipy's ``N^3``.
-On other devices ``"auto"`` uses the subset DP up to ``N = 10`` so the step never leaves the
-device; that choice is not measured here. All methods are exact; with ties, or float32
+scipy beyond: the DP's ``N * 2^(N-1)`` work outgrows scipy's ``N^3`` past that, while for small
+``N`` one batched gather beats a Python loop over problems (``benchmarks/env_throughput.py``
+measures the three; its results are in ``benchmarks/results/``). On other devices ``"auto"``
+uses the subset DP up to ``N = 10`` so the step never leaves the device; that choice is not
+measured here. All methods are exact; with ties, or float32
 near-ties in the brute force and DP (which sum in float32), they may return a different optimal
 permutation than scipy, with the same total cost up to rounding.
 """

@@ -87,8 +87,8 @@ _HEAT_FLOOR = 1e-12
 _FIRST_CHUNK = 24
 _FIRST_CHUNK_DIAGONAL = 2
 # On CPU, graphs are processed in blocks of about this many float64 work elements (1 MiB),
-# which keeps the element-wise work in cache: about 2x faster than whole-batch tensors at batch
-# 1024. Other devices take the whole batch at once.
+# which keeps the element-wise work in cache (faster than whole-batch tensors at batch 1024, see
+# benchmarks/heat_kernel.py). Other devices take the whole batch at once.
 _BLOCK_ELEMENTS = 2**17
 
 

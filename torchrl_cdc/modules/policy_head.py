@@ -16,6 +16,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.nn import functional as F
+from torchrl.data import Bounded, OneHot
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP
 
@@ -111,14 +112,13 @@ class PolicyHead(TensorDictModule):
         extra_in_features: int = 0,
     ) -> None:
         in_features = message_dim + extra_in_features
-        spec_name = type(action_spec).__name__
-        if spec_name in ("OneHot", "OneHotDiscreteTensorSpec"):
+        if isinstance(action_spec, OneHot):
             module: nn.Module = DiscreteHead(
                 in_features, action_spec.shape[-1], hidden_sizes, activation
             )
             out_keys = [action_key, logits_key]
             is_discrete = True
-        elif spec_name in ("Bounded", "BoundedContinuous", "BoundedTensorSpec"):
+        elif isinstance(action_spec, Bounded):
             low = action_spec.space.low
             high = action_spec.space.high
             while low.ndim > 1:
@@ -131,7 +131,7 @@ class PolicyHead(TensorDictModule):
         else:
             raise ValueError(
                 f"PolicyHead supports Bounded (continuous) and OneHot (discrete) action specs, got "
-                f"{spec_name}. For VMAS discrete actions pass categorical_actions=False."
+                f"{type(action_spec).__name__}. For VMAS discrete actions pass categorical_actions=False."
             )
         if extra_in_keys:
             module = _Concatenated(module)

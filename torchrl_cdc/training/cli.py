@@ -195,9 +195,7 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
     return report
 
 
-def trainer_from_flags(
-    algorithms: list[str], argv: list[str], **trainer_options: Any
-) -> Trainer:
+def trainer_from_flags(algorithms: list[str], argv: list[str], **trainer_options: Any) -> Trainer:
     """A new run's :class:`Trainer` from command-line flags, as ``main`` builds it.
 
     ``trainer_options`` go to the trainer (e.g. ``on_eval`` for a hyperparameter search).
