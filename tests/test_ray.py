@@ -52,10 +52,14 @@ def test_a_ray_grid_writes_the_records_the_local_backend_writes(tmp_path, local_
     assert local.run_pending(pending, tmp_path / "local_runs", TINY, False, jobs=1) == []
     ray_records = {r["run"]: r for r in records(on_ray)}
     local_records = {r["run"]: r for r in records(local)}
-    assert sorted(ray_records) == sorted(local_records) == [
-        "cdc_formation_N4_s0_f3000",
-        "cdc_formation_N4_s1_f3000",
-    ]
+    assert (
+        sorted(ray_records)
+        == sorted(local_records)
+        == [
+            "cdc_formation_N4_s0_f3000",
+            "cdc_formation_N4_s1_f3000",
+        ]
+    )
     for name, record in ray_records.items():
         assert sorted(record) == sorted(local_records[name])
         assert record["frames"] == local_records[name]["frames"] == 3_000

@@ -280,3 +280,21 @@ def test_strength_hidden_sizes_none_means_one_linear_layer(tmp_path):
     cli.main(["cdc"], "test", tiny(out, "--strength-hidden-sizes", "none"))
     saved = json.loads((out / "config.json").read_text())
     assert saved["algorithm_config"]["strength_hidden_sizes"] == []
+
+
+def test_one_loader_rebuilds_a_run_for_any_team_size_and_falls_back_to_last(tmp_path):
+    from torchrl_cdc.training import load_run, make_run_env
+
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--eval-every", "1500"))
+    env = make_run_env(out, 3, seed=1, n_agents=6)
+    assert env.full_action_spec["agents", "action"].shape[-2] == 6
+    loaded = load_run(out, env)
+    assert loaded.checkpoint.name == "best.pt" and loaded.algorithm == "cdc"
+    assert loaded.train_config.n_agents == 4
+    actions = env.rollout(2, loaded.policy)["agents", "action"]
+    assert actions.shape[-2:] == (6, 2)
+    (out / "checkpoints" / "best.pt").unlink()
+    assert load_run(out, env).checkpoint.name == "last.pt"
+    with pytest.raises(FileNotFoundError, match="not a torchrl-cdc run directory"):
+        make_run_env(tmp_path, 3, seed=0)

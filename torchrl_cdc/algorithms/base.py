@@ -22,15 +22,16 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
 
+from torchrl_cdc.keys import AGENTS, GROUP
 from torchrl_cdc.objectives.flags import broadcast_root_flags
 
 # What an off-policy update reads; the actor's intermediate outputs (pairwise messages are
 # N x N x F per step) would dominate the buffer's memory.
 TRANSITION_KEYS = (
-    ("agents", "observation"),
-    ("agents", "action"),
-    ("next", "agents", "observation"),
-    ("next", "agents", "reward"),
+    AGENTS.observation,
+    AGENTS.action,
+    ("next", *AGENTS.observation),
+    ("next", *AGENTS.reward),
     ("next", "done"),
     ("next", "terminated"),
 )
@@ -56,7 +57,7 @@ def ensure_finite(values: Mapping[str, torch.Tensor]) -> None:
             raise NonFiniteLossError(f"{name} is {value.detach().float().mean().item()}")
 
 
-def broadcast_group_flags(batch: TensorDictBase, group: str = "agents") -> TensorDictBase:
+def broadcast_group_flags(batch: TensorDictBase, group: str = GROUP) -> TensorDictBase:
     """Copy the root ``done``/``terminated`` of ``next`` into ``group`` (see ``objectives.flags``)."""
     return broadcast_root_flags(
         batch, (group, "reward"), {(group, "done"): "done", (group, "terminated"): "terminated"}

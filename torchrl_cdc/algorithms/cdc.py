@@ -20,6 +20,7 @@ from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticRecipe,
     make_ddpg_loss,
 )
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import (
     CDCActor,
     MLPCentralCritic,
@@ -84,8 +85,8 @@ class CDCRecipe(DeterministicActorCriticRecipe):
     def __init__(self, env: EnvBase, config: CDCConfig, device: torch.device | str = "cpu") -> None:
         config.validate()
         device = torch.device(device)
-        observation_dim = env.observation_spec["agents", "observation"].shape[-1]
-        action_spec = env.full_action_spec["agents", "action"]
+        observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
+        action_spec = env.full_action_spec[AGENTS.action]
         n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
         attention_kwargs: dict[str, Any] = {}
         if config.weighting == "heat_fixed":

@@ -17,6 +17,7 @@ from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModu
 from torchrl.objectives import LossModule, SoftUpdate, ValueEstimators
 
 from torchrl_cdc.algorithms.base import OffPolicyRecipe, OffPolicySchedule, ensure_finite
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.objectives import CDCLoss
 
 EXPLORATIONS = ("gaussian", "ou")
@@ -66,7 +67,7 @@ def make_ddpg_loss(
     """The DDPG loss of the recipes: group keys, target actor and critic, the actor penalty."""
     loss = CDCLoss(actor, critic, action_penalty=config.action_penalty)
     if getattr(actor, "is_discrete", False):
-        loss.set_keys(action_preactivation=("agents", "logits"))
+        loss.set_keys(action_preactivation=AGENTS.logits)
     return loss
 
 
@@ -107,7 +108,7 @@ class DeterministicActorCriticRecipe(OffPolicyRecipe):
         # collectors whose envs have another batch size (e.g. MultiSyncCollector workers).
         while action_spec.ndim > 2:
             action_spec = action_spec[0]
-        common = {"spec": action_spec.to(self.device), "action_key": ("agents", "action")}
+        common = {"spec": action_spec.to(self.device), "action_key": AGENTS.action}
         steps = max(self.config.sigma_anneal_frames, 1)
         if self.config.exploration == "gaussian":
             return AdditiveGaussianModule(

@@ -24,13 +24,7 @@ from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss
 
 from torchrl_cdc.algorithms.base import Recipe, broadcast_group_flags, ensure_finite
-
-KEYS = {
-    "observation": ("agents", "observation"),
-    "action": ("agents", "action"),
-    "log_prob": ("agents", "action_log_prob"),
-    "value": ("agents", "state_value"),
-}
+from torchrl_cdc.keys import AGENTS
 
 
 @dataclass
@@ -74,21 +68,19 @@ class IPPORecipe(Recipe):
         config.validate()
         self.config = config
         self.device = torch.device(device)
-        observation_dim = env.observation_spec[KEYS["observation"]].shape[-1]
-        action_spec = env.full_action_spec[KEYS["action"]]
+        observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
+        action_spec = env.full_action_spec[AGENTS.action]
         n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
         discrete = isinstance(action_spec, OneHot)
         if not discrete and not isinstance(action_spec, Bounded):
             raise ValueError(f"IPPO supports Bounded or OneHot action specs, got {action_spec}")
 
         if discrete:
-            backbone = self.policy_backbone(
-                observation_dim, n_agents, action_dim, [("agents", "logits")]
-            )
+            backbone = self.policy_backbone(observation_dim, n_agents, action_dim, [AGENTS.logits])
             self.policy = ProbabilisticActor(
                 backbone,
-                in_keys={"logits": ("agents", "logits")},
-                out_keys=[KEYS["action"]],
+                in_keys={"logits": AGENTS.logits},
+                out_keys=[AGENTS.action],
                 distribution_class=OneHotCategorical,
                 return_log_prob=True,
             )
@@ -97,12 +89,12 @@ class IPPORecipe(Recipe):
             while low.ndim > 1:
                 low, high = low[0], high[0]
             backbone = self.policy_backbone(
-                observation_dim, n_agents, 2 * action_dim, [("agents", "loc"), ("agents", "scale")]
+                observation_dim, n_agents, 2 * action_dim, [AGENTS("loc"), AGENTS("scale")]
             )
             self.policy = ProbabilisticActor(
                 backbone,
-                in_keys=[("agents", "loc"), ("agents", "scale")],
-                out_keys=[KEYS["action"]],
+                in_keys=[AGENTS("loc"), AGENTS("scale")],
+                out_keys=[AGENTS.action],
                 distribution_class=TanhNormal,
                 distribution_kwargs={"low": low.to(self.device), "high": high.to(self.device)},
                 return_log_prob=True,
@@ -110,8 +102,8 @@ class IPPORecipe(Recipe):
         self.collector_policy = self.policy
         critic = TensorDictModule(
             self.agent_mlp(observation_dim, n_agents, 1),
-            in_keys=[KEYS["observation"]],
-            out_keys=[KEYS["value"]],
+            in_keys=[AGENTS.observation],
+            out_keys=[AGENTS("state_value")],
         )
         self.loss_module = IPPOLoss(
             self.policy,
@@ -121,12 +113,12 @@ class IPPORecipe(Recipe):
             normalize_advantage=config.normalize_advantage,
         )
         self.loss_module.set_keys(
-            reward=("agents", "reward"),
-            action=KEYS["action"],
-            sample_log_prob=KEYS["log_prob"],
-            value=KEYS["value"],
-            done=("agents", "done"),
-            terminated=("agents", "terminated"),
+            reward=AGENTS.reward,
+            action=AGENTS.action,
+            sample_log_prob=AGENTS("action_log_prob"),
+            value=AGENTS("state_value"),
+            done=AGENTS.done,
+            terminated=AGENTS.terminated,
         )
         self.loss_module.make_value_estimator(
             ValueEstimators.GAE, gamma=config.gamma, lmbda=config.lmbda
@@ -159,7 +151,7 @@ class IPPORecipe(Recipe):
         network = self.agent_mlp(observation_dim, n_agents, outputs)
         if len(out_keys) == 2:
             network = torch.nn.Sequential(network, NormalParamExtractor())
-        return TensorDictModule(network, in_keys=[KEYS["observation"]], out_keys=out_keys)
+        return TensorDictModule(network, in_keys=[AGENTS.observation], out_keys=out_keys)
 
     def learn(self, batch: TensorDictBase) -> dict[str, float]:
         batch = broadcast_group_flags(batch.to(self.device))

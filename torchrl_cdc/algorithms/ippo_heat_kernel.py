@@ -32,12 +32,9 @@ from tensordict.nn import (
 from tensordict.utils import NestedKey
 from torchrl.modules import MLP
 
-from torchrl_cdc.algorithms.ippo import KEYS, IPPOConfig, IPPORecipe
+from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import WEIGHTINGS, GraphBuilder, HeatKernelAttention
-
-PAIRWISE_MESSAGE_KEY = ("agents", "pairwise_message")
-CONNECTIVITY_KEY = ("agents", "connectivity")
-MESSAGE_KEY = ("agents", "message")
 
 
 @dataclass
@@ -82,13 +79,13 @@ class IPPOHeatKernelRecipe(IPPORecipe):
             config.message_dim,
             config.hidden_sizes,
             strength_hidden_sizes=config.strength_hidden_sizes,
-            in_key=KEYS["observation"],
-            out_keys=(PAIRWISE_MESSAGE_KEY, CONNECTIVITY_KEY),
+            in_key=AGENTS.observation,
+            out_keys=(AGENTS.pairwise_message, AGENTS.connectivity),
         )
         attention = HeatKernelAttention(
             config.weighting,
-            in_keys=(PAIRWISE_MESSAGE_KEY, CONNECTIVITY_KEY),
-            out_keys=(MESSAGE_KEY,),
+            in_keys=(AGENTS.pairwise_message, AGENTS.connectivity),
+            out_keys=(AGENTS.message,),
             delta=config.delta,
             p=config.fixed_time,
         )
@@ -105,6 +102,6 @@ class IPPOHeatKernelRecipe(IPPORecipe):
         return TensorDictSequential(
             graph,
             attention,
-            TensorDictModule(head, in_keys=[MESSAGE_KEY], out_keys=out_keys),
+            TensorDictModule(head, in_keys=[AGENTS.message], out_keys=out_keys),
             selected_out_keys=list(out_keys),
         ).to(self.device)

@@ -22,6 +22,7 @@ from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticRecipe,
     make_ddpg_loss,
 )
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import MLPCentralCritic, PolicyHead
 
 
@@ -41,11 +42,11 @@ class MADDPGRecipe(DeterministicActorCriticRecipe):
     ) -> None:
         config.validate()
         device = torch.device(device)
-        observation_dim = env.observation_spec["agents", "observation"].shape[-1]
-        action_spec = env.full_action_spec["agents", "action"]
+        observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
+        action_spec = env.full_action_spec[AGENTS.action]
         n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
         actor = PolicyHead(
-            observation_dim, action_spec, config.hidden_sizes, in_key=("agents", "observation")
+            observation_dim, action_spec, config.hidden_sizes, in_key=AGENTS.observation
         ).to(device)
         critic = MLPCentralCritic(observation_dim, action_dim, n_agents, config.hidden_sizes)
         loss = make_ddpg_loss(actor, critic.to(device), config)

@@ -26,10 +26,12 @@ from torch import Tensor
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_cdc.envs import episode_horizon, make_env, scenario_name, scenario_of
+from torchrl_cdc.envs import episode_horizon, scenario_name, scenario_of
 from torchrl_cdc.envs.metrics import episode_metrics
 from torchrl_cdc.envs.pack import N_LEADERS
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import MessageWeighting
+from torchrl_cdc.training.run_loader import LoadedRun, load_run, make_run_env
 
 __all__ = [
     "CommunicationRollout",
@@ -40,9 +42,8 @@ __all__ = [
     "rollout_run",
 ]
 
-HEAT_KERNEL_KEY = ("agents", "heat_kernel")
 # Pairwise messages are (N, N, F) per step; a rollout keeps only what the analysis reads.
-_BULKY_KEYS = (("agents", "pairwise_message"), ("agents", "message"))
+_BULKY_KEYS = (AGENTS.pairwise_message, AGENTS.message)
 
 
 @dataclass
@@ -173,7 +174,7 @@ def record_rollout(
             positions.append(agents)
             landmarks.append(marks)
             td = policy(td)
-            td.set(HEAT_KERNEL_KEY, weights[-1])
+            td.set(AGENTS.heat_kernel, weights[-1])
             td = env.step(td)
             records.append(td.exclude(*_BULKY_KEYS).clone())
             td = env.step_mdp(td)
@@ -187,64 +188,13 @@ def record_rollout(
     )
     return CommunicationRollout(
         scenario=task,
-        heat_kernel=rollout.get(HEAT_KERNEL_KEY).float(),
+        heat_kernel=rollout.get(AGENTS.heat_kernel).float(),
         positions=torch.stack(positions, 1),
         landmarks=torch.stack(landmarks, 1),
         lengths=lengths,
         leaders=leaders_of(task),
         metrics=episode_metrics(task, rollout, env),
         rollout=rollout,
-    )
-
-
-@dataclass
-class LoadedRun:
-    """A trained policy rebuilt from a run directory, with the configs it was trained with."""
-
-    policy: torch.nn.Module
-    algorithm: str
-    train_config: Any
-    algorithm_config: Any
-    checkpoint: Path
-    checkpoint_frames: int
-
-
-def load_run(
-    run_dir: str | Path,
-    env: EnvBase,
-    *,
-    checkpoint: str = "best.pt",
-    device: str | None = None,
-) -> LoadedRun:
-    """Rebuild the greedy policy of ``run_dir`` for ``env`` (any team size) and load its weights.
-
-    Falls back to ``last.pt`` when ``checkpoint`` is missing, as
-    :func:`torchrl_cdc.training.evaluation.evaluate_run` does.
-    """
-    from torchrl_cdc.algorithms import ALGORITHMS
-    from torchrl_cdc.training.checkpoint import load_checkpoint
-    from torchrl_cdc.training.cli import load_run_configs
-
-    run_dir = Path(run_dir)
-    algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
-    device = device or train_config.device
-    path = run_dir / "checkpoints" / checkpoint
-    if not path.is_file():
-        path = run_dir / "checkpoints" / "last.pt"
-    state = load_checkpoint(path, map_location=device)
-    n_agents = env.full_action_spec["agents", "action"].shape[-2]
-    if getattr(algo_config, "critic", None) == "mlp" and n_agents != train_config.n_agents:
-        algo_config.critic = "lstm"  # the fixed-size critic is not used by the policy
-    recipe = ALGORITHMS[algorithm].recipe_cls(env, algo_config, device=device)
-    recipe.policy.load_state_dict(state["policy"])
-    recipe.policy.eval()
-    return LoadedRun(
-        policy=recipe.policy,
-        algorithm=algorithm,
-        train_config=train_config,
-        algorithm_config=algo_config,
-        checkpoint=path,
-        checkpoint_frames=int(state["frames_done"]),
     )
 
 
@@ -263,20 +213,8 @@ def rollout_run(
     The envs are built from the run's own task settings; ``seed`` defaults to the one of
     :func:`torchrl_cdc.training.evaluation.evaluate_run`, so the metrics match it.
     """
-    from torchrl_cdc.training.cli import load_run_configs
-
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
-    _, train_config, _, _ = load_run_configs(Path(run_dir))
-    env = make_env(
-        train_config.scenario,
-        n_agents if n_agents is not None else train_config.n_agents,
-        episodes,
-        seed=seed,
-        device=device or train_config.device,
-        continuous_actions=train_config.continuous_actions,
-        max_steps=train_config.max_steps,
-        **train_config.scenario_kwargs,
-    )
+    env = make_run_env(run_dir, episodes, seed=seed, n_agents=n_agents, device=device)
     loaded = load_run(run_dir, env, checkpoint=checkpoint, device=device)
     return record_rollout(loaded.policy, env, max_steps=max_steps), loaded

@@ -29,11 +29,12 @@ import torch
 from torch import Tensor
 
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
+from torchrl_cdc.keys import AGENTS
 
 __all__ = ["episode_transfer_metrics", "team_size_transfer", "transfer_table_markdown"]
 
 DEFAULT_TEAM_SIZES = (3, 4, 5, 6, 7, 8)
-_MATCHED_KEY = ("next", "agents", "info", "matched_distance")
+_MATCHED_KEY = ("next", *AGENTS("info", "matched_distance"))
 
 
 def _summary(values: Tensor) -> dict[str, float]:

@@ -27,14 +27,13 @@ from torchrl_cdc.envs.line import LineScenario
 from torchrl_cdc.envs.navigation import NavigationScenario
 from torchrl_cdc.envs.pack import PackScenario
 from torchrl_cdc.envs.pettingzoo import PETTINGZOO_SCENARIOS, make_pettingzoo_env, pettingzoo_info
+from torchrl_cdc.keys import AGENTS
 
 SCENARIO_CLASSES: dict[str, type[SwarmScenario]] = {
     scenario.name: scenario
     for scenario in (NavigationScenario, FormationScenario, LineScenario, PackScenario)
 }
 SCENARIOS: tuple[str, ...] = tuple(SCENARIO_CLASSES)
-GROUP = "agents"
-EPISODE_REWARD_KEY = (GROUP, "episode_reward")
 
 
 def make_env(
@@ -108,7 +107,7 @@ def make_env(
         base,
         Compose(
             StepCounter(max_steps=horizon),
-            RewardSum(in_keys=[base.reward_key], out_keys=[EPISODE_REWARD_KEY]),
+            RewardSum(in_keys=[base.reward_key], out_keys=[AGENTS.episode_reward]),
         ),
     )
 

@@ -30,6 +30,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_cdc.envs.make_env import episode_horizon, scenario_name
 from torchrl_cdc.envs.navigation import OCCUPIED_DISTANCE
 from torchrl_cdc.envs.pettingzoo import pettingzoo_info
+from torchrl_cdc.keys import AGENTS
 
 METRICS: dict[str, tuple[str, ...]] = {
     "navigation": ("reward", "collisions", "distance", "occupied_landmarks", "success"),
@@ -83,7 +84,7 @@ def episode_metrics(task: str, rollout: TensorDictBase, env: EnvBase) -> dict[st
     in_first = (done.long().cumsum(1) - done.long()) == 0
     horizon = rollout.shape[1]
     last = torch.where(done.any(1), done.long().argmax(1), horizon - 1)
-    reward = rollout.get(("next", "agents", "reward")).mean(dim=(-2, -1))
+    reward = rollout.get(("next", *AGENTS.reward)).mean(dim=(-2, -1))
     metrics = {"reward": (reward * in_first).sum(1)}
     info = _step_info(task, rollout, env)
 
@@ -111,7 +112,7 @@ def episode_metrics(task: str, rollout: TensorDictBase, env: EnvBase) -> dict[st
 
 def _step_info(task: str, rollout: TensorDictBase, env: EnvBase) -> dict[str, torch.Tensor]:
     """``{name: [B, T]}`` per-step team quantities."""
-    info_key = ("next", "agents", "info")
+    info_key = ("next", *AGENTS("info"))
     if info_key in rollout.keys(include_nested=True):
         # Team entries are equal across agents: read agent 0.
         return {
@@ -122,7 +123,7 @@ def _step_info(task: str, rollout: TensorDictBase, env: EnvBase) -> dict[str, to
     if details is None or task != "navigation":
         raise ValueError("rollout has no ('agents', 'info') entries to compute metrics from")
     return navigation_info_from_observation(
-        rollout.get(("next", "agents", "observation")), details.n_agents, details.agent_radius
+        rollout.get(("next", *AGENTS.observation)), details.n_agents, details.agent_radius
     )
 
 

@@ -37,8 +37,8 @@ from torchrl_cdc.envs.base import (
 )
 from torchrl_cdc.envs.make_env import scenario_name, scenario_of
 from torchrl_cdc.envs.pettingzoo import pettingzoo_info
+from torchrl_cdc.keys import AGENTS
 
-ACTION_KEY = ("agents", "action")
 # Fraction of the remaining distance the controller tries to close in one step.
 APPROACH_GAIN = 0.5
 SHARED_LANDMARK_DISTANCE = 0.18
@@ -61,18 +61,18 @@ class ScriptedOracle:
         self.env = env
         self.task = scenario_name(env)
         self.pettingzoo = pettingzoo_info(env)
-        self.action_spec = env.full_action_spec[ACTION_KEY]
+        self.action_spec = env.full_action_spec[AGENTS.action]
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         positions, velocities, targets = self._plan(tensordict)
         force = steer(positions, velocities, targets)
         action = self._encode(force).reshape(self.action_spec.shape)
-        tensordict.set(ACTION_KEY, action)
+        tensordict.set(AGENTS.action, action)
         return tensordict
 
     def _plan(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if self.pettingzoo is not None:
-            observation = tensordict.get(("agents", "observation"))
+            observation = tensordict.get(AGENTS.observation)
             n = self.pettingzoo.n_agents
             velocities, positions = observation[..., 0:2], observation[..., 2:4]
             landmarks = positions[..., :1, :] + observation[..., 0, 4 : 4 + 2 * n].unflatten(

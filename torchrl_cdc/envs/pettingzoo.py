@@ -33,6 +33,8 @@ from typing import Any
 from torchrl.envs import EnvBase, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import RewardSum
 
+from torchrl_cdc.keys import AGENTS, GROUP
+
 PETTINGZOO_SCENARIOS: tuple[str, ...] = ("simple_spread_v3",)
 _TASK_OF = {"simple_spread_v3": "navigation"}
 _DEFAULT_HORIZON = {"simple_spread_v3": 25}
@@ -118,7 +120,7 @@ def make_pettingzoo_env(
     info = PettingZooTaskInfo(name, _TASK_OF[name], n_agents, horizon, SIMPLE_SPREAD_AGENT_RADIUS)
     setattr(base, _INFO_ATTRIBUTE, info)
     return TransformedEnv(
-        base, RewardSum(in_keys=[("agents", "reward")], out_keys=[("agents", "episode_reward")])
+        base, RewardSum(in_keys=[AGENTS.reward], out_keys=[AGENTS.episode_reward])
     )
 
 
@@ -152,7 +154,7 @@ def _make_wrapper(
     )
     return PettingZooWrapper(
         parallel,
-        group_map={"agents": [f"agent_{i}" for i in range(n_agents)]},
+        group_map={GROUP: [f"agent_{i}" for i in range(n_agents)]},
         seed=seed,
         device=device,
         categorical_actions=False,

@@ -15,8 +15,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from tensordict.nn import TensorDictSequential
-from tensordict.utils import NestedKey
 
+from torchrl_cdc.keys import GROUP, GroupKeys
 from torchrl_cdc.modules.attention import HeatKernelAttention
 from torchrl_cdc.modules.graph_builder import GraphBuilder
 from torchrl_cdc.modules.policy_head import PolicyHead
@@ -53,14 +53,14 @@ class CDCActor(TensorDictSequential):
         strength_hidden_sizes: Sequence[int] = (),
         weighting: str = "heat",
         delta: float = 0.05,
-        group: str = "agents",
+        group: str = GROUP,
         write_weights: bool = False,
         self_loops: bool = False,
         directed_messages: bool = False,
         policy_sees_observation: bool = False,
         **attention_kwargs,
     ) -> None:
-        keys = _GroupKeys(group)
+        keys = GroupKeys(group)
         graph = GraphBuilder(
             observation_dim,
             message_dim,
@@ -92,14 +92,3 @@ class CDCActor(TensorDictSequential):
         super().__init__(graph, attention, head)
         self.is_discrete = head.is_discrete
         self.weighting = weighting
-
-
-class _GroupKeys:
-    def __init__(self, group: str) -> None:
-        self.observation: NestedKey = (group, "observation")
-        self.pairwise_message: NestedKey = (group, "pairwise_message")
-        self.connectivity: NestedKey = (group, "connectivity")
-        self.message: NestedKey = (group, "message")
-        self.heat_kernel: NestedKey = (group, "heat_kernel")
-        self.action: NestedKey = (group, "action")
-        self.logits: NestedKey = (group, "logits")

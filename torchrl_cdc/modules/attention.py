@@ -38,6 +38,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
     _as_times,
@@ -50,10 +51,10 @@ __all__ = ["WEIGHTINGS", "HeatKernelAttention", "MessageWeighting"]
 WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
 
 DEFAULT_IN_KEYS: tuple[NestedKey, NestedKey] = (
-    ("agents", "pairwise_message"),
-    ("agents", "connectivity"),
+    AGENTS.pairwise_message,
+    AGENTS.connectivity,
 )
-DEFAULT_OUT_KEYS: tuple[NestedKey] = (("agents", "message"),)
+DEFAULT_OUT_KEYS: tuple[NestedKey] = (AGENTS.message,)
 
 # Relative tolerance of the symmetry check on the strengths.
 _SYMMETRY_RTOL = 1e-5

@@ -25,8 +25,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP
 
-_IN_KEYS = (("agents", "observation"), ("agents", "action"))
-_OUT_KEY = ("agents", "state_action_value")
+from torchrl_cdc.keys import AGENTS
 
 
 class RecurrentQNetwork(nn.Module):
@@ -107,8 +106,8 @@ class RecurrentCentralCritic(TensorDictModule):
         *,
         shuffle_agents: bool = False,
         input_encoder: bool = True,
-        in_keys: Sequence[NestedKey] = _IN_KEYS,
-        out_key: NestedKey = _OUT_KEY,
+        in_keys: Sequence[NestedKey] = (AGENTS.observation, AGENTS.action),
+        out_key: NestedKey = AGENTS.state_action_value,
     ) -> None:
         super().__init__(
             RecurrentQNetwork(
@@ -129,8 +128,8 @@ class MLPCentralCritic(TensorDictModule):
         n_agents: int,
         hidden_sizes: Sequence[int] = (64, 64),
         *,
-        in_keys: Sequence[NestedKey] = _IN_KEYS,
-        out_key: NestedKey = _OUT_KEY,
+        in_keys: Sequence[NestedKey] = (AGENTS.observation, AGENTS.action),
+        out_key: NestedKey = AGENTS.state_action_value,
     ) -> None:
         super().__init__(
             MLPQNetwork(observation_dim, action_dim, n_agents, hidden_sizes),

@@ -30,6 +30,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP
 
+from torchrl_cdc.keys import AGENTS
+
 
 class PairwiseGraph(nn.Module):
     """Maps per-agent observations ``(..., N, obs)`` to ``c (..., N, N, F)`` and ``s (..., N, N)``.
@@ -167,10 +169,10 @@ class GraphBuilder(TensorDictModule):
         self_loops: bool = False,
         directed: bool = False,
         strength_hidden_sizes: Sequence[int] = (),
-        in_key: NestedKey = ("agents", "observation"),
+        in_key: NestedKey = AGENTS.observation,
         out_keys: Sequence[NestedKey] = (
-            ("agents", "pairwise_message"),
-            ("agents", "connectivity"),
+            AGENTS.pairwise_message,
+            AGENTS.connectivity,
         ),
     ) -> None:
         super().__init__(

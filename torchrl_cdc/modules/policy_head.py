@@ -20,6 +20,8 @@ from torchrl.data import Bounded, OneHot
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP
 
+from torchrl_cdc.keys import AGENTS
+
 
 class ContinuousHead(nn.Module):
     """Deterministic bounded action ``low + (tanh(x) + 1) / 2 * (high - low)``, and ``x`` itself.
@@ -104,10 +106,10 @@ class PolicyHead(TensorDictModule):
         hidden_sizes: Sequence[int] = (64, 64),
         *,
         activation: type[nn.Module] = nn.ReLU,
-        in_key: NestedKey = ("agents", "message"),
-        action_key: NestedKey = ("agents", "action"),
-        logits_key: NestedKey = ("agents", "logits"),
-        preactivation_key: NestedKey = ("agents", "action_preactivation"),
+        in_key: NestedKey = AGENTS.message,
+        action_key: NestedKey = AGENTS.action,
+        logits_key: NestedKey = AGENTS.logits,
+        preactivation_key: NestedKey = AGENTS.action_preactivation,
         extra_in_keys: Sequence[NestedKey] = (),
         extra_in_features: int = 0,
     ) -> None:

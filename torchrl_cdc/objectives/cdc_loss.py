@@ -25,6 +25,7 @@ from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DDPGLoss
 
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.objectives.flags import broadcast_root_flags
 
 
@@ -59,11 +60,11 @@ class CDCLoss(DDPGLoss):
                 (logits for discrete heads). Defaults to ``("agents", "action_preactivation")``.
         """
 
-        state_action_value: NestedKey = ("agents", "state_action_value")
-        reward: NestedKey = ("agents", "reward")
-        done: NestedKey = ("agents", "done")
-        terminated: NestedKey = ("agents", "terminated")
-        action_preactivation: NestedKey = ("agents", "action_preactivation")
+        state_action_value: NestedKey = AGENTS.state_action_value
+        reward: NestedKey = AGENTS.reward
+        done: NestedKey = AGENTS.done
+        terminated: NestedKey = AGENTS.terminated
+        action_preactivation: NestedKey = AGENTS.action_preactivation
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys

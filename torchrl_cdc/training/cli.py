@@ -18,6 +18,7 @@ from typing import Any
 
 from torchrl_cdc.algorithms import ALGORITHMS, NonFiniteLossError
 from torchrl_cdc.training.config import TrainConfig
+from torchrl_cdc.training.run_loader import load_run_configs
 from torchrl_cdc.training.trainer import Trainer
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -157,23 +158,6 @@ def _apply(cls: type, values: dict[str, Any], base: Any | None = None) -> Any:
     return cls(**kwargs)
 
 
-def _from_dict(cls: type, data: dict[str, Any]) -> Any:
-    kwargs = {}
-    # A field added after the run was saved takes the value the run was trained with.
-    data = {**getattr(cls, "LEGACY_VALUES", {}), **data}
-    for field in dataclasses.fields(cls):
-        if field.name not in data:
-            continue
-        hint = _field_type(cls, field)
-        value = data[field.name]
-        if dataclasses.is_dataclass(hint):
-            value = _from_dict(hint, value)
-        elif typing.get_origin(hint) is tuple:
-            value = tuple(value)
-        kwargs[field.name] = value
-    return cls(**kwargs)
-
-
 def main(algorithms: list[str], description: str, argv: list[str] | None = None) -> dict[str, Any]:
     parser = build_parser(algorithms, description)
     args = parser.parse_args(argv)
@@ -247,19 +231,6 @@ def _new_trainer(
         command=command,
         **trainer_options,
     )
-
-
-def load_run_configs(run_dir: Path) -> tuple[str, TrainConfig, Any, dict[str, Any]]:
-    config_path = Path(run_dir) / "config.json"
-    if not config_path.is_file():
-        raise FileNotFoundError(f"{run_dir} has no config.json: not a torchrl-cdc run directory")
-    saved = json.loads(config_path.read_text())
-    algorithm = saved["algorithm"]
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"{run_dir} was trained with unknown algorithm {algorithm!r}")
-    train_config = _from_dict(TrainConfig, saved["train"])
-    algo_config = _from_dict(ALGORITHMS[algorithm].config_cls, saved["algorithm_config"])
-    return algorithm, train_config, algo_config, saved
 
 
 def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from torchrl.envs import EnvBase
 
 LOGGERS = ("csv", "wandb", "tensorboard", "none")
 COLLECTORS = ("single", "multisync")
@@ -39,6 +44,29 @@ class TrainConfig:
     checkpoint_every_seconds: float = 300.0
     progress_bar: bool = True
     scenario_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def env_factory(
+        self,
+        num_envs: int,
+        seed: int,
+        *,
+        n_agents: int | None = None,
+        device: str | None = None,
+    ) -> Callable[[], EnvBase]:
+        """A picklable factory of this run's env (so it also serves collector workers)."""
+        from torchrl_cdc.envs import make_env
+
+        return functools.partial(
+            make_env,
+            self.scenario,
+            n_agents if n_agents is not None else self.n_agents,
+            num_envs,
+            seed=seed,
+            device=device or self.device,
+            continuous_actions=self.continuous_actions,
+            max_steps=self.max_steps,
+            **self.scenario_kwargs,
+        )
 
     @property
     def frames_per_batch(self) -> int:

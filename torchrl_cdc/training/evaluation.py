@@ -7,10 +7,9 @@ from typing import Any
 
 import torch
 
-from torchrl_cdc.algorithms import ALGORITHMS
-from torchrl_cdc.envs import evaluate, make_env
-from torchrl_cdc.training.checkpoint import load_checkpoint
-from torchrl_cdc.training.cli import load_run_configs
+from torchrl_cdc.envs import evaluate
+from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.training.run_loader import load_run, make_run_env
 
 
 def evaluate_run(
@@ -30,37 +29,19 @@ def evaluate_run(
     run_dir = Path(run_dir)
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
-    algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
-    team = n_agents if n_agents is not None else train_config.n_agents
-    device = device or train_config.device
-    env = make_env(
-        train_config.scenario,
-        team,
-        episodes,
-        seed=seed,
-        device=device,
-        continuous_actions=train_config.continuous_actions,
-        max_steps=train_config.max_steps,
-        **train_config.scenario_kwargs,
-    )
-    path = run_dir / "checkpoints" / checkpoint
-    if not path.is_file():
-        path = run_dir / "checkpoints" / "last.pt"
-    state = load_checkpoint(path, map_location=device)
-    if getattr(algo_config, "critic", None) == "mlp" and team != train_config.n_agents:
-        algo_config.critic = "lstm"  # the fixed-size critic is not used for evaluation
-    recipe = ALGORITHMS[algorithm].recipe_cls(env, algo_config, device=device)
-    recipe.policy.load_state_dict(state["policy"])
+    env = make_run_env(run_dir, episodes, seed=seed, n_agents=n_agents, device=device)
+    loaded = load_run(run_dir, env, checkpoint=checkpoint, device=device)
     with torch.no_grad():
-        metrics = evaluate(recipe.policy, env, episodes)
+        metrics = evaluate(loaded.policy, env, episodes)
+    train_config = loaded.train_config
     return {
         "run": str(run_dir),
-        "algorithm": algorithm,
+        "algorithm": loaded.algorithm,
         "scenario": train_config.scenario,
         "trained_n_agents": train_config.n_agents,
-        "n_agents": team,
+        "n_agents": env.full_action_spec[AGENTS.action].shape[-2],
         "episodes": episodes,
-        "checkpoint": path.name,
-        "checkpoint_frames": int(state["frames_done"]),
+        "checkpoint": loaded.checkpoint.name,
+        "checkpoint_frames": loaded.checkpoint_frames,
         "metrics": metrics,
     }

@@ -24,7 +24,6 @@ a non-finite evaluation.
 
 from __future__ import annotations
 
-import functools
 import json
 import logging
 import math
@@ -39,9 +38,11 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_cdc.algorithms.base import NonFiniteLossError, OffPolicyRecipe, Recipe
-from torchrl_cdc.envs import PRIMARY_METRIC, evaluate, make_env
+from torchrl_cdc.envs import PRIMARY_METRIC, evaluate
+from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.buffer_io import (
     load_legacy_replay_buffer,
     replay_buffer_state,
@@ -167,18 +168,7 @@ class Trainer:
         )
 
     def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
-        # A partial of a module-level function pickles, so it also serves collector workers.
-        return functools.partial(
-            make_env,
-            self.config.scenario,
-            self.config.n_agents,
-            num_envs,
-            seed=seed,
-            device=self.config.device,
-            continuous_actions=self.config.continuous_actions,
-            max_steps=self.config.max_steps,
-            **self.config.scenario_kwargs,
-        )
+        return self.config.env_factory(num_envs, seed)
 
     def _make_env(self, num_envs: int, seed: int) -> EnvBase:
         return self._env_factory(num_envs, seed)()
@@ -210,6 +200,9 @@ class Trainer:
                 total_frames=total_frames,
                 device=self.device,
                 auto_register_policy_transforms=True,
+                # Workers keep their own copy of the weights and take the learner's at each
+                # update_policy_weights_() (torchrl 0.16's default), never a half-written mix.
+                weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
             )
         return Collector(
             self.env,
@@ -250,8 +243,6 @@ class Trainer:
                     ) from error
                 self.recipe.after_collection(frames)
                 if info and self.config.collector == "multisync":
-                    # Workers only see weights in place under torchrl's non-atomic default,
-                    # which its v0.16 changes; an explicit sync is right under both.
                     collector.update_policy_weights_()
                 self.frames_done += frames
                 window_frames += frames
@@ -423,7 +414,7 @@ class Trainer:
 
 def _finished_episode_return(batch: TensorDictBase) -> float | None:
     done = batch.get(("next", "done"))
-    key = ("next", "agents", "episode_reward")
+    key = ("next", *AGENTS.episode_reward)
     if key not in batch.keys(include_nested=True) or not done.any():
         return None
     returns = batch.get(key).mean(dim=(-2, -1))

@@ -1,0 +1,117 @@
+"""Loading a saved run: its configurations, its envs, and its trained policy.
+
+The one way every consumer (resume, ``evaluate_run``, the communication analysis, team-size
+transfer) reads a run directory: ``config.json`` -> :func:`load_run_configs`; the run's task
+settings -> :meth:`TrainConfig.env_factory <torchrl_cdc.training.TrainConfig.env_factory>`;
+``checkpoints/<name>`` (falling back to ``last.pt``) -> :func:`load_run`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.envs import EnvBase
+
+from torchrl_cdc.algorithms import ALGORITHMS
+from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.training.checkpoint import load_checkpoint
+from torchrl_cdc.training.config import TrainConfig
+
+
+def _from_dict(cls: type, data: dict[str, Any]) -> Any:
+    kwargs = {}
+    # A field added after the run was saved takes the value the run was trained with.
+    data = {**getattr(cls, "LEGACY_VALUES", {}), **data}
+    hints = typing.get_type_hints(cls)
+    for field in dataclasses.fields(cls):
+        if field.name not in data:
+            continue
+        hint = hints[field.name]
+        value = data[field.name]
+        if dataclasses.is_dataclass(hint):
+            value = _from_dict(hint, value)
+        elif typing.get_origin(hint) is tuple:
+            value = tuple(value)
+        kwargs[field.name] = value
+    return cls(**kwargs)
+
+
+def load_run_configs(run_dir: str | Path) -> tuple[str, TrainConfig, Any, dict[str, Any]]:
+    """``(algorithm, train_config, algorithm_config, saved config.json)`` of a run directory."""
+    config_path = Path(run_dir) / "config.json"
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{run_dir} has no config.json: not a torchrl-cdc run directory")
+    saved = json.loads(config_path.read_text())
+    algorithm = saved["algorithm"]
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"{run_dir} was trained with unknown algorithm {algorithm!r}")
+    train_config = _from_dict(TrainConfig, saved["train"])
+    algo_config = _from_dict(ALGORITHMS[algorithm].config_cls, saved["algorithm_config"])
+    return algorithm, train_config, algo_config, saved
+
+
+@dataclass
+class LoadedRun:
+    """A trained policy rebuilt from a run directory, with the configs it was trained with."""
+
+    policy: torch.nn.Module
+    algorithm: str
+    train_config: TrainConfig
+    algorithm_config: Any
+    checkpoint: Path
+    checkpoint_frames: int
+
+
+def load_run(
+    run_dir: str | Path,
+    env: EnvBase,
+    *,
+    checkpoint: str = "best.pt",
+    device: str | None = None,
+) -> LoadedRun:
+    """Rebuild the greedy policy of ``run_dir`` for ``env`` (any team size) and load its weights.
+
+    ``checkpoint`` falls back to ``last.pt`` when missing. The policy's parameters are shared by
+    all agents, so ``env`` may have another team size than the run was trained with (the
+    critic is not needed: a fixed-size MLP critic is swapped for the recurrent one).
+    """
+    run_dir = Path(run_dir)
+    algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
+    device = device or train_config.device
+    path = run_dir / "checkpoints" / checkpoint
+    if not path.is_file():
+        path = run_dir / "checkpoints" / "last.pt"
+    state = load_checkpoint(path, map_location=device)
+    n_agents = env.full_action_spec[AGENTS.action].shape[-2]
+    if getattr(algo_config, "critic", None) == "mlp" and n_agents != train_config.n_agents:
+        algo_config.critic = "lstm"  # the fixed-size critic is not used by the policy
+    recipe = ALGORITHMS[algorithm].recipe_cls(env, algo_config, device=device)
+    recipe.policy.load_state_dict(state["policy"])
+    recipe.policy.eval()
+    return LoadedRun(
+        policy=recipe.policy,
+        algorithm=algorithm,
+        train_config=train_config,
+        algorithm_config=algo_config,
+        checkpoint=path,
+        checkpoint_frames=int(state["frames_done"]),
+    )
+
+
+def make_run_env(
+    run_dir: str | Path,
+    num_envs: int,
+    *,
+    seed: int,
+    n_agents: int | None = None,
+    device: str | None = None,
+) -> EnvBase:
+    """An env with the run's own task settings (optionally another team size or device)."""
+    _, train_config, _, _ = load_run_configs(run_dir)
+    return train_config.env_factory(num_envs, seed, n_agents=n_agents, device=device)()
