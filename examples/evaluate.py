@@ -1,6 +1,8 @@
 """Evaluate a saved run: ``python examples/evaluate.py DIR [--n-agents M] [--episodes K]``.
 
 Prints the paper's metrics as JSON; ``--n-agents`` runs the trained policy with another team size.
+``--pretrained NAME`` evaluates a policy shipped with the package instead of a run directory
+(``--pretrained list`` names them), and ``--gif PATH`` draws one greedy episode.
 """
 
 import argparse
@@ -8,12 +10,17 @@ import json
 import sys
 from pathlib import Path
 
+from torchrl_cdc.analysis import rollout_run
+from torchrl_cdc.analysis.plots import save_gif
+from torchrl_cdc.pretrained import available, pretrained_run_dir
 from torchrl_cdc.training.evaluation import evaluate_run
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("run_dir", type=Path, nargs="?")
+    parser.add_argument("--pretrained", metavar="NAME", help="a shipped policy, e.g. formation_N4")
+    parser.add_argument("--gif", type=Path, help="also draw one greedy episode as a GIF here")
     parser.add_argument("--n-agents", type=int, default=None)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
@@ -21,9 +28,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--device", default=None)
     parser.add_argument("--json", type=Path, help="also write the result here")
     args = parser.parse_args(argv)
+    if args.pretrained == "list":
+        print("\n".join(available()))
+        return {}
+    if (args.run_dir is None) == (args.pretrained is None):
+        parser.error("give a run directory or --pretrained NAME (not both)")
     try:
+        run_dir = args.run_dir or pretrained_run_dir(args.pretrained)
         result = evaluate_run(
-            args.run_dir,
+            run_dir,
             n_agents=args.n_agents,
             episodes=args.episodes,
             checkpoint=args.checkpoint,
@@ -32,8 +45,14 @@ def main(argv: list[str] | None = None) -> dict:
         )
     except (ValueError, FileNotFoundError) as error:
         parser.error(str(error))
-    text = json.dumps(result, indent=2)
+    text = json.dumps(result, indent=2, default=str)
     print(text)
+    summary = ", ".join(f"{k} {v['mean']:.3f}" for k, v in result["metrics"].items())
+    print(f"{args.pretrained or run_dir}: {result['episodes']} greedy episodes: {summary}")
+    if args.gif:
+        args.gif.parent.mkdir(parents=True, exist_ok=True)
+        rollout, _ = rollout_run(run_dir, episodes=1, n_agents=args.n_agents, seed=args.seed)
+        print(f"one episode drawn in {save_gif(rollout, 0, args.gif)}")
     if args.json:
         args.json.write_text(text)
     return result

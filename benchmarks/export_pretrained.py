@@ -1,0 +1,50 @@
+"""Ship a finished run's best policy in the package: ``torchrl_cdc/pretrained/<name>/``.
+
+Writes the run's ``config.json`` and ``eval.json`` and a ``checkpoints/best.pt`` holding only
+the policy's weights (and the frame they were saved at), so the package carries a few hundred
+kilobytes instead of a checkpoint with critic, optimisers and replay buffer.
+
+    python benchmarks/export_pretrained.py runs/compare/cdc_formation_N4_s0 formation_N4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import torch
+
+from torchrl_cdc.pretrained import PRETRAINED_DIR
+from torchrl_cdc.training.checkpoint import load_checkpoint, save_checkpoint
+
+
+def export(run_dir: Path, name: str) -> Path:
+    report = json.loads((run_dir / "eval.json").read_text())  # a finished run only
+    state = load_checkpoint(run_dir / "checkpoints" / "best.pt")
+    folder = PRETRAINED_DIR / name
+    (folder / "checkpoints").mkdir(parents=True, exist_ok=True)
+    shutil.copy2(run_dir / "config.json", folder / "config.json")
+    (folder / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
+    policy = {key: value.clone() for key, value in state["policy"].items()}
+    if not all(torch.isfinite(v).all() for v in policy.values() if v.is_floating_point()):
+        raise SystemExit(f"{run_dir}: the best policy has non-finite weights")
+    save_checkpoint(
+        folder / "checkpoints" / "best.pt",
+        {"policy": policy, "frames_done": int(state["frames_done"])},
+    )
+    return folder
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("name")
+    args = parser.parse_args()
+    folder = export(args.run_dir, args.name)
+    print(f"wrote {folder}")
+
+
+if __name__ == "__main__":
+    main()

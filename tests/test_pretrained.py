@@ -1,0 +1,69 @@
+"""Shipped policies: exporting a run, loading it by name, evaluating it from the script."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import torchrl_cdc.pretrained as pretrained
+from torchrl_cdc.training import cli
+from torchrl_cdc.training.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_script(folder: str, name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / folder / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    cli.main(["cdc"], "test", ["--preset", "tiny", "--out", str(run), "--eval-every", "1500"])
+    shipped = tmp_path / "pretrained"
+    shipped.mkdir()
+    monkeypatch.setattr(pretrained, "PRETRAINED_DIR", shipped)
+    exporter = load_script("benchmarks", "export_pretrained")
+    monkeypatch.setattr(exporter, "PRETRAINED_DIR", shipped)
+    folder = exporter.export(run, "tiny_formation")
+    assert pretrained.available() == ["tiny_formation"]
+    state = load_checkpoint(folder / "checkpoints" / "best.pt")
+    assert set(state) == {"policy", "frames_done"}
+    original = load_checkpoint(run / "checkpoints" / "best.pt")
+    for key, value in original["policy"].items():
+        torch.testing.assert_close(state["policy"][key], value)
+
+    loaded, env = pretrained.load_pretrained("tiny_formation", n_agents=5, num_envs=2)
+    assert env.rollout(3, loaded.policy)["agents", "action"].shape[-2:] == (5, 2)
+    with pytest.raises(ValueError, match="available: tiny_formation"):
+        pretrained.pretrained_run_dir("nope")
+
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        evaluate = load_script("examples", "evaluate")
+    finally:
+        sys.path.pop(0)
+    monkeypatch.setattr(evaluate, "pretrained_run_dir", pretrained.pretrained_run_dir)
+    gif = tmp_path / "episode.gif"
+    result = evaluate.main(["--pretrained", "tiny_formation", "--episodes", "3", "--gif", str(gif)])
+    assert result["trained_n_agents"] == 4 and result["episodes"] == 3
+    assert gif.stat().st_size > 0
+    assert "tiny_formation: 3 greedy episodes: reward" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", pretrained.available())
+def test_shipped_policies_still_solve_their_task(name):
+    """The shipped weights load into today's modules and still do what they did in training."""
+    trained = json.loads((pretrained.pretrained_run_dir(name) / "eval.json").read_text())
+    from torchrl_cdc.training.evaluation import evaluate_run
+
+    result = evaluate_run(pretrained.pretrained_run_dir(name), episodes=50)
+    metric = trained["primary_metric"]
+    assert result["metrics"][metric]["mean"] >= trained["metrics"][metric]["mean"] - 0.15
