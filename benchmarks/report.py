@@ -16,14 +16,10 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
+from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
+
 RESULTS = Path(__file__).resolve().parent / "results"
 RECORDS = RESULTS / "runs.jsonl"
-METRIC_ORDER = {
-    "navigation": ["reward", "collisions", "distance", "occupied_landmarks", "success"],
-    "formation": ["reward", "time", "success"],
-    "line": ["reward", "time", "success"],
-    "pack": ["reward", "distance", "targets_caught"],
-}
 PAPER_CDC = {
     ("navigation", 3): "reward −39.16 ± 4.77, collisions 0.56 ± 0.19, distance 0.4 ± 1.66",
     ("formation", 4): "reward −4.22 ± 1.46, time 11.82 ± 5.49, success 0.99 ± 0.12",
@@ -44,12 +40,6 @@ PAPER_MADDPG = {
     ("formation", 10): "reward −20.65 ± 7.11, success 0",
     ("line", 10): "reward −12.69 ± 2.11, success 0.04 ± 0.21",
     ("pack", 8): "targets caught 0.0 ± 0.05",
-}
-PRIMARY_METRIC = {
-    "navigation": "reward",
-    "formation": "success",
-    "line": "success",
-    "pack": "targets_caught",
 }
 BASELINES = ("maddpg", "ippo")
 # The paper's ablations (its Fig. 7 and the delta sweep of its Table 5) on Formation, N = 4.
@@ -279,7 +269,7 @@ def main() -> None:
     if records:
         lines += target_lines(records)
     for (task, n_agents), by_variant in sorted(groups.items()):
-        metrics = METRIC_ORDER[task]
+        metrics = METRICS[task]
         lines += [f"## {task.capitalize()} Control, N = {n_agents}", ""]
         if (task, n_agents) in PAPER_CDC:
             lines += [f"Paper, CDC: {PAPER_CDC[(task, n_agents)]}.", ""]

@@ -22,13 +22,14 @@ from torchrl_cdc.algorithms.deterministic import (
 )
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import (
+    DEFAULT_DELTA,
+    WEIGHTINGS,
     CDCActor,
     MLPCentralCritic,
     RecurrentCentralCritic,
     default_times,
 )
 
-WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
 CRITICS = ("lstm", "mlp")
 
 
@@ -39,7 +40,7 @@ class CDCConfig(DeterministicActorCriticConfig):
     message_dim: int = 64
     hidden_sizes: tuple[int, ...] = (64, 64)
     weighting: str = "heat"
-    delta: float = 0.05
+    delta: float = DEFAULT_DELTA
     # Spacing of the P = 300 diffusion times searched for the stable time (Eq. 5). The paper
     # gives P but not the spacing: 0.05 searches p in (0, 15]; 1.0 reads its "p = 1 to P" as
     # integer times, which reach the stationary kernel on a connected graph.

@@ -34,7 +34,7 @@ from torchrl.modules import MLP
 
 from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
 from torchrl_cdc.keys import AGENTS
-from torchrl_cdc.modules import WEIGHTINGS, GraphBuilder, HeatKernelAttention
+from torchrl_cdc.modules import DEFAULT_DELTA, WEIGHTINGS, GraphBuilder, HeatKernelAttention
 
 
 @dataclass
@@ -49,7 +49,7 @@ class IPPOHeatKernelConfig(IPPOConfig):
     strength_hidden_sizes: tuple[int, ...] = ()
     LEGACY_VALUES: ClassVar[dict[str, Any]] = {"strength_hidden_sizes": (64, 64)}
     weighting: str = "heat"
-    delta: float = 0.05
+    delta: float = DEFAULT_DELTA
     fixed_time: float = 1.0
 
     def validate(self) -> None:

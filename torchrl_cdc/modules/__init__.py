@@ -10,6 +10,7 @@ from torchrl_cdc.modules.critic import (
 )
 from torchrl_cdc.modules.graph_builder import GraphBuilder, PairwiseGraph
 from torchrl_cdc.modules.heat_kernel import (
+    DEFAULT_DELTA,
     default_times,
     fixed_time_heat_kernel,
     normalized_laplacian,
@@ -18,6 +19,7 @@ from torchrl_cdc.modules.heat_kernel import (
 from torchrl_cdc.modules.policy_head import PolicyHead
 
 __all__ = [
+    "DEFAULT_DELTA",
     "WEIGHTINGS",
     "HeatKernelAttention",
     "MessageWeighting",

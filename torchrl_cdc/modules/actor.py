@@ -19,6 +19,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl_cdc.keys import GROUP, GroupKeys
 from torchrl_cdc.modules.attention import HeatKernelAttention
 from torchrl_cdc.modules.graph_builder import GraphBuilder
+from torchrl_cdc.modules.heat_kernel import DEFAULT_DELTA
 from torchrl_cdc.modules.policy_head import PolicyHead
 
 
@@ -52,7 +53,7 @@ class CDCActor(TensorDictSequential):
         hidden_sizes: Sequence[int] = (64, 64),
         strength_hidden_sizes: Sequence[int] = (),
         weighting: str = "heat",
-        delta: float = 0.05,
+        delta: float = DEFAULT_DELTA,
         group: str = GROUP,
         write_weights: bool = False,
         self_loops: bool = False,
