@@ -205,7 +205,42 @@ def target_lines(records: list[dict]) -> list[str]:
     return lines + [""]
 
 
+MAIN_VARIANTS = ("cdc", "maddpg", "ippo", "ippo-norm-adv")
+
+
+def eval_curve(run: dict) -> dict[int, float]:
+    curves = RESULTS / "runs" / run["run"] / "curves.csv"
+    if not curves.exists():
+        return {}
+    with curves.open() as handle:
+        return {
+            int(row["frames"]): float(row["eval/reward"])
+            for row in csv.DictReader(handle)
+            if row.get("phase") == "eval" and row.get("eval/reward")
+        }
+
+
+def _draw_band(axis, label: str, runs: list[dict], colour) -> bool:
+    per_frame: dict[int, list[float]] = defaultdict(list)
+    for run in runs:
+        for frames, reward in eval_curve(run).items():
+            per_frame[frames].append(reward)
+    # Only the frames every seed reached, so the mean is over the same seeds throughout.
+    frames = sorted(f for f, values in per_frame.items() if len(values) == len(runs))
+    if not frames:
+        return False
+    mean = [statistics.fmean(per_frame[f]) for f in frames]
+    axis.plot(frames, mean, color=colour, label=f"{label} ({len(runs)} seeds)")
+    if len(runs) > 1:
+        low = [min(per_frame[f]) for f in frames]
+        high = [max(per_frame[f]) for f in frames]
+        axis.fill_between(frames, low, high, color=colour, alpha=0.2, linewidth=0)
+    return True
+
+
 def plot_curves(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> str | None:
+    """Evaluation reward against frames: the algorithms on the left, CDC's ablations on the
+    right; each line the mean over seeds, its band the seeds' min to max."""
     try:
         import matplotlib
 
@@ -213,30 +248,26 @@ def plot_curves(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> 
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    fig, axis = plt.subplots(figsize=(6.5, 4))
+    protocol = {label: runs for label, runs in by_variant.items() if "frames)" not in label}
+    main = {v: protocol[v] for v in MAIN_VARIANTS if v in protocol}
+    ablations = {v: r for v, r in sorted(protocol.items()) if v not in MAIN_VARIANTS}
+    panels = [("algorithms", main)] + ([("ablations of CDC", ablations)] if ablations else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False)
+    colours = plt.get_cmap("tab10").colors
     plotted = False
-    for variant, runs in sorted(by_variant.items()):
-        per_frame: dict[int, list[float]] = defaultdict(list)
-        for run in runs:
-            curves = RESULTS / "runs" / run["run"] / "curves.csv"
-            if not curves.exists():
-                continue
-            with curves.open() as handle:
-                for row in csv.DictReader(handle):
-                    if row.get("phase") == "eval" and row.get("eval/reward"):
-                        per_frame[int(row["frames"])].append(float(row["eval/reward"]))
-        if per_frame:
-            frames = sorted(per_frame)
-            axis.plot(frames, [statistics.fmean(per_frame[f]) for f in frames], label=variant)
-            plotted = True
+    for axis, (title, variants) in zip(axes[0], panels, strict=True):
+        if title.startswith("ablations") and "cdc" in protocol:
+            plotted |= _draw_band(axis, "cdc", protocol["cdc"], "black")
+        for index, (variant, runs) in enumerate(variants.items()):
+            plotted |= _draw_band(axis, variant, runs, colours[index % len(colours)])
+        axis.set_xlabel("frames")
+        axis.set_ylabel("greedy evaluation reward")
+        axis.set_title(f"{task}, N = {n_agents}: {title}")
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=7, loc="lower right")
     if not plotted:
         plt.close(fig)
         return None
-    axis.set_xlabel("frames")
-    axis.set_ylabel("evaluation reward (mean over seeds)")
-    axis.set_title(f"{task}, N = {n_agents}")
-    axis.grid(alpha=0.3)
-    axis.legend(fontsize=8)
     fig.tight_layout()
     name = f"curves_{task}_N{n_agents}.png"
     fig.savefig(RESULTS / name, dpi=110)
