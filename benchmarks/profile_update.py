@@ -1,0 +1,84 @@
+"""Where one CDC update spends its time: torch profiler, top operators by self CPU time.
+
+Fills a replay buffer with real Formation transitions, then profiles ``recipe.update`` (one
+gradient step of the paper's batch of 1024, target update included) and writes the top
+operators and the mean wall time per update to ``benchmarks/results/profile_update_N<n>.json``.
+
+    python benchmarks/profile_update.py --n-agents 4 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch.profiler import profile
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import write_result  # noqa: E402
+
+from torchrl_cdc.algorithms import CDCConfig, CDCRecipe  # noqa: E402
+from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
+from torchrl_cdc.envs import make_env  # noqa: E402
+
+
+def filled_recipe(n_agents: int, scenario: str) -> CDCRecipe:
+    torch.manual_seed(0)
+    env = make_env(scenario, n_agents, 100, seed=0)
+    recipe = CDCRecipe(env, CDCConfig())
+    rollout = env.rollout(21, recipe.collector_policy, break_when_any_done=False)
+    recipe.replay_buffer.extend(broadcast_group_flags(rollout.select(*TRANSITION_KEYS).reshape(-1)))
+    return recipe
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
+    parser.add_argument("--scenario", default="formation")
+    parser.add_argument("--updates", type=int, default=20)
+    parser.add_argument("--top", type=int, default=20)
+    args = parser.parse_args()
+    for n_agents in args.n_agents:
+        recipe = filled_recipe(n_agents, args.scenario)
+        for _ in range(3):  # warm-up: allocator, oneDNN primitives
+            recipe.update(recipe.replay_buffer.sample())
+        start = time.perf_counter()
+        for _ in range(args.updates):
+            recipe.update(recipe.replay_buffer.sample())
+        per_update_ms = (time.perf_counter() - start) * 1000 / args.updates
+        with profile() as profiler:
+            for _ in range(args.updates):
+                recipe.update(recipe.replay_buffer.sample())
+        events = sorted(profiler.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+        total = sum(e.self_cpu_time_total for e in events)
+        top = [
+            {
+                "op": event.key,
+                "self_cpu_ms_per_update": round(event.self_cpu_time_total / 1000 / args.updates, 3),
+                "self_cpu_share": round(event.self_cpu_time_total / total, 4),
+                "calls_per_update": event.count / args.updates,
+            }
+            for event in events[: args.top]
+        ]
+        path = write_result(
+            f"profile_update_N{n_agents}.json",
+            {
+                "scenario": args.scenario,
+                "n_agents": n_agents,
+                "batch_size": recipe.schedule.batch_size,
+                "updates": args.updates,
+                "wall_ms_per_update": round(per_update_ms, 2),
+                "top_ops_by_self_cpu": top,
+            },
+        )
+        print(f"N={n_agents}: {per_update_ms:.1f} ms per update; wrote {path}")
+        for row in top[:10]:
+            print(f"  {row['self_cpu_share']:6.1%}  {row['op']}")
+
+
+if __name__ == "__main__":
+    main()
