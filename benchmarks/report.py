@@ -130,6 +130,53 @@ def describe(runs: list[dict], metric: str) -> str:
     return f"{mean_std(metric_values(runs, metric))}{note}"
 
 
+# Issue 19: success at the paper's budget, every seed, and the heat kernel against the mean.
+PAPER_BUDGET_TARGETS = {("formation", 4): (0.9, 0.7), ("line", 4): (0.9, 0.7)}
+HEAT_KERNEL_RIVALS = {
+    ("formation", 4): ("cdc-mean", "cdc-softmax", "cdc-knn", "cdc-mlp-critic"),
+    ("line", 4): ("cdc-mean",),
+}
+
+
+def paper_budget_lines(records: list[dict]) -> list[str]:
+    """Issue 19's targets from the protocol-budget records (provisional below 3 seeds)."""
+    runs = protocol_runs(records)
+    lines = ["## Targets at the paper's budget (issue 19)", ""]
+    for (task, n_agents), (mean_target, seed_floor) in PAPER_BUDGET_TARGETS.items():
+        cdc = runs.get((task, n_agents, "cdc"), [])
+        if not cdc:
+            lines.append(f"- {task}, N = {n_agents}: no CDC run yet.")
+            continue
+        values = metric_values(cdc, "success")
+        holds = statistics.fmean(values) >= mean_target and min(values) >= seed_floor
+        word = "holds" if holds else "does not hold"
+        if len(cdc) < PROTOCOL_SEEDS:
+            word += " (provisional)"
+        each = ", ".join(f"{v:.2f}" for v in values)
+        lines.append(
+            f"- {task}, N = {n_agents}, success ≥ {mean_target} on average and ≥ {seed_floor} "
+            f"on every seed: {word}; {describe(cdc, 'success')} (seeds: {each})."
+        )
+        for rival in HEAT_KERNEL_RIVALS[(task, n_agents)]:
+            other = runs.get((task, n_agents, rival), [])
+            seeds = {r["seed"] for r in other} & {r["seed"] for r in cdc}
+            if not seeds:
+                lines.append(f"  - heat kernel ahead of {rival}: no {rival} run yet.")
+                continue
+            mine = [r for r in cdc if r["seed"] in seeds]
+            theirs = [r for r in other if r["seed"] in seeds]
+            ahead = mean_of(mine, "success") > mean_of(theirs, "success")
+            word = "holds" if ahead else "does not hold"
+            if len(seeds) < PROTOCOL_SEEDS:
+                word += " (provisional)"
+            lines.append(
+                f"  - heat kernel ahead of {rival} (success, seeds {sorted(seeds)}): {word}; "
+                f"cdc {mean_std(metric_values(mine, 'success'))}, "
+                f"{rival} {mean_std(metric_values(theirs, 'success'))}."
+            )
+    return lines + [""]
+
+
 def target_lines(records: list[dict]) -> list[str]:
     """Issue #7's targets, judged from the protocol-budget records alone.
 
@@ -298,6 +345,7 @@ def main() -> None:
         "",
     ]
     if records:
+        lines += paper_budget_lines(records)
         lines += target_lines(records)
     for (task, n_agents), by_variant in sorted(groups.items()):
         metrics = METRICS[task]

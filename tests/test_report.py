@@ -121,3 +121,14 @@ def test_commands_name_the_start_commit_of_a_resumed_run_and_uncommitted_code(tm
     text = "\n".join(lines)
     assert "started at commit aaaaaaaaaa, finished at commit bbbbbbbbbb with uncommitted" in text
     assert "(commit 0123456789; ran" in text
+
+
+def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_path):
+    cdc = [record("cdc", seed, success) for seed, success in enumerate((1.0, 0.99, 0.65))]
+    mean = [record("cdc-mean", seed, 0.5) for seed in (0, 1)]
+    lines = write_records(tmp_path, [*cdc, *mean])
+    formation = target_line(lines, "- formation, N = 4, success ≥ 0.9")
+    assert "does not hold;" in formation and "(seeds: 1.00, 0.99, 0.65)" in formation
+    rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0, 1])")
+    assert "holds (provisional); cdc 0.99 ± 0.01, cdc-mean 0.50 ± 0.00." in rival
+    assert "- line, N = 4: no CDC run yet." in lines
