@@ -311,7 +311,8 @@ def plot_curves(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> 
         axis.set_ylabel("greedy evaluation reward")
         axis.set_title(f"{task}, N = {n_agents}: {title}")
         axis.grid(alpha=0.3)
-        axis.legend(fontsize=7, loc="lower right")
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(fontsize=7, loc="lower right")
     if not plotted:
         plt.close(fig)
         return None
