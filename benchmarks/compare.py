@@ -213,10 +213,10 @@ def train_run(
         *extra,
     ]
     if (out / "config.json").exists() and not (out / "eval.json").exists():
-        command = [sys.executable, str(ROOT / "examples" / script), "--resume", str(out)]
+        command = [sys.executable, str(ROOT / "examples" / script), "--resume", _relative(str(out))]
         command += ["--frames", str(frames), "--no-progress-bar"]
     else:
-        command += ["--out", str(out)]
+        command += ["--out", _relative(str(out))]
     start = time.time()
     if not (out / "eval.json").exists():
         environment = dict(os.environ)
