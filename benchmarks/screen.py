@@ -182,7 +182,7 @@ def main() -> None:
             if not _has_run(done, variant, scenario, seed)
         ]
         print(f"{len(pending)} pending screen runs")
-        failed = compare.run_pending(pending, args.runs_dir, [], False, args.jobs)
+        failed = compare.run_pending(pending, args.runs_dir.resolve(), [], False, args.jobs)
         if failed:
             print(f"{len(failed)} runs failed: {', '.join(failed)}")
     rows = screen_rows(screen_records(), tuple(args.seeds))
