@@ -386,7 +386,12 @@ def main() -> None:
         return
     if args.ray is not None:
         failed = run_pending_on_ray(
-            pending, args.runs_dir.resolve(), extra, args.extend, args.ray or None, args.cpus_per_run
+            pending,
+            args.runs_dir.resolve(),
+            extra,
+            args.extend,
+            args.ray or None,
+            args.cpus_per_run,
         )
     else:
         failed = run_pending(pending, args.runs_dir.resolve(), extra, args.extend, args.jobs)
