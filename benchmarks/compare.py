@@ -77,6 +77,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-update-per-100-frames": ("train_cdc.py", ["--steps-per-batch", "1"]),
     "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),
+    "cdc-sigma-anneal0.1": ("train_cdc.py", ["--sigma-end", "0.1"]),
     "cdc-terminate-on-success": (
         "train_cdc.py",
         ["--scenario-kwarg", "terminate_on_success=True"],

@@ -44,6 +44,7 @@ CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
     "cdc-no-grad-clip": ("e", "no gradient clip"),
     "cdc-no-action-penalty": ("e", "no action penalty"),
+    "cdc-sigma-anneal0.1": ("e", "exploration noise 0.3 annealed to 0.1 over the first 1M frames"),
     "cdc-terminate-on-success": ("f", "episodes end on success"),
     "cdc-discrete": ("g", "discrete actions (Gumbel-softmax)"),
 }
