@@ -33,6 +33,7 @@ from torchrl_cdc.training.loggers import read_curves  # noqa: E402
 
 CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc": ("defaults", "one linear phi_s; critic with Linear+ReLU encoder and linear Q head"),
+    "cdc-mean": ("ablation", "global average instead of the heat kernel (Eq. 6's H)"),
     "cdc-deep-phis": ("a", "phi_s with two hidden layers of 64 (the paper's text)"),
     "cdc-raw-critic-input": ("b", "critic without the input encoder"),
     "cdc-tanh-q-head": ("b", "critic's Q head a 64-unit Tanh MLP"),
