@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml constraints-cpu.txt
 install: $(STAMP)
 
 demo: $(STAMP)
+	@echo "== The shipped Formation policy (trained 2.5M frames), 100 greedy episodes =="
+	$(PY) examples/evaluate.py --pretrained formation_N4 --episodes 100 \
+		--gif $(DEMO_OUT)/pretrained_formation.gif --json $(DEMO_OUT)/pretrained_eval.json
+	@echo "== Training CDC on Formation for a few minutes =="
 	$(PY) examples/train_cdc.py --scenario formation --n-agents 4 --preset demo --out $(DEMO_OUT)
 
 test: $(STAMP)

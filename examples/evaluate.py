@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> dict:
         rollout, _ = rollout_run(run_dir, episodes=1, n_agents=args.n_agents, seed=args.seed)
         print(f"one episode drawn in {save_gif(rollout, 0, args.gif)}")
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text)
     return result
 
