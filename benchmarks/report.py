@@ -138,6 +138,16 @@ HEAT_KERNEL_RIVALS = {
 }
 
 
+def on_shared_seeds(first: list[dict], second: list[dict]) -> tuple[list, list, set[int]]:
+    """Both groups of runs cut to the seeds both have, and those seeds."""
+    seeds = {run["seed"] for run in first} & {run["seed"] for run in second}
+    return (
+        [run for run in first if run["seed"] in seeds],
+        [run for run in second if run["seed"] in seeds],
+        seeds,
+    )
+
+
 def paper_budget_lines(records: list[dict]) -> list[str]:
     """Issue 19's targets from the protocol-budget records (provisional below 3 seeds)."""
     runs = protocol_runs(records)
@@ -158,13 +168,10 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
             f"on every seed: {word}; {describe(cdc, 'success')} (seeds: {each})."
         )
         for rival in HEAT_KERNEL_RIVALS[(task, n_agents)]:
-            other = runs.get((task, n_agents, rival), [])
-            seeds = {r["seed"] for r in other} & {r["seed"] for r in cdc}
+            mine, theirs, seeds = on_shared_seeds(cdc, runs.get((task, n_agents, rival), []))
             if not seeds:
                 lines.append(f"  - heat kernel ahead of {rival}: no {rival} run yet.")
                 continue
-            mine = [r for r in cdc if r["seed"] in seeds]
-            theirs = [r for r in other if r["seed"] in seeds]
             ahead = mean_of(mine, "success") > mean_of(theirs, "success")
             word = "holds" if ahead else "does not hold"
             if len(seeds) < PROTOCOL_SEEDS:
@@ -232,14 +239,12 @@ def target_lines(records: list[dict]) -> list[str]:
         "both have run):"
     )
     for name in ABLATIONS:
-        ablation = runs.get(("formation", 4, name), [])
-        cdc = runs.get(("formation", 4, "cdc"), [])
-        seeds = {run["seed"] for run in ablation} & {run["seed"] for run in cdc}
+        cdc, ablation, seeds = on_shared_seeds(
+            runs.get(("formation", 4, "cdc"), []), runs.get(("formation", 4, name), [])
+        )
         if not seeds:
             lines.append(f"  - {name}: no run yet.")
             continue
-        cdc = [run for run in cdc if run["seed"] in seeds]
-        ablation = [run for run in ablation if run["seed"] in seeds]
         holds = mean_of(cdc, "success") > mean_of(ablation, "success")
         complete = len(cdc) >= PROTOCOL_SEEDS and len(ablation) >= PROTOCOL_SEEDS
         lines.append(
