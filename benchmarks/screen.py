@@ -74,7 +74,10 @@ def screen_records() -> list[tuple[dict, Path]]:
 
 
 def eval_reward_at(curves_csv: Path, frames: int) -> float | None:
-    """The greedy evaluation reward logged at ``frames`` (``None`` if the run stopped earlier)."""
+    """The greedy evaluation reward logged at ``frames`` (``None`` if the run stopped earlier
+    or its curves were not copied here)."""
+    if not curves_csv.is_file():
+        return None
     for row in read_curves(curves_csv):
         if row["phase"] == "eval" and int(row["frames"]) == frames and row.get("eval/reward"):
             return float(row["eval/reward"])
@@ -101,7 +104,8 @@ def screen_rows(records: list[tuple[dict, Path]], seeds: tuple[int, ...]) -> lis
             for frames in READ_AT:
                 row[f"reward_at_{frames}"] = [eval_reward_at(path, frames) for path in curves]
             row["escape_frames"] = [
-                escape_frame(path, PLATEAU_THRESHOLD[scenario]) for path in curves
+                escape_frame(path, PLATEAU_THRESHOLD[scenario]) if path.is_file() else None
+                for path in curves
             ]
             rows.append(row)
     return rows
