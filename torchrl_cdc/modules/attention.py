@@ -42,6 +42,7 @@ from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
     _as_times,
+    check_strength,
     fixed_time_heat_kernel,
     stable_heat_kernel,
 )
@@ -169,24 +170,7 @@ class MessageWeighting(nn.Module):
         return mask.expand(strength.shape[:-1])
 
     def _check_strength(self, strength: Tensor, mask: Tensor | None) -> None:
-        if strength.dim() < 2 or strength.shape[-1] != strength.shape[-2]:
-            raise ValueError(
-                f"strength must have shape (..., N, N), got non-square {tuple(strength.shape)}"
-            )
-        if strength.shape[-1] == 0:
-            raise ValueError("strength must describe at least one agent (N >= 1), got N = 0")
-        if not strength.is_floating_point():
-            raise ValueError(f"strength must be floating point, got {strength.dtype}")
-        if mask is not None:
-            if mask.dtype != torch.bool:
-                raise ValueError(f"mask must be a bool tensor, got {mask.dtype}")
-            batch = strength.shape[:-1]
-            fits = all(m in (1, b) for m, b in zip(reversed(mask.shape), reversed(batch)))
-            if mask.dim() > len(batch) or mask.shape[-1:] != batch[-1:] or not fits:
-                raise ValueError(
-                    f"mask must have shape (..., N) broadcastable to {tuple(batch)}, "
-                    f"got {tuple(mask.shape)}"
-                )
+        check_strength(strength, mask)
         if not self.check_values:
             return
         values = strength.detach()

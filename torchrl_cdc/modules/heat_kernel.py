@@ -117,7 +117,9 @@ def default_times(
     return (steps * step).to(dtype)
 
 
-def _check_strength(strength: Tensor, mask: Tensor | None) -> None:
+def check_strength(strength: Tensor, mask: Tensor | None = None) -> None:
+    """Raise ``ValueError`` unless ``strength`` is a floating (..., N, N) tensor with N >= 1 and
+    ``mask`` (if given) a bool (..., N) tensor that broadcasts to ``strength``'s (..., N)."""
     if strength.dim() < 2 or strength.shape[-1] != strength.shape[-2]:
         raise ValueError(
             f"strength must have shape (..., N, N) with square last two dimensions, "
@@ -130,9 +132,11 @@ def _check_strength(strength: Tensor, mask: Tensor | None) -> None:
     if mask is not None:
         if mask.dtype != torch.bool:
             raise ValueError(f"mask must be a bool tensor, got {mask.dtype}")
-        if mask.shape[-1:] != strength.shape[-1:]:
+        batch = strength.shape[:-1]
+        fits = all(m in (1, b) for m, b in zip(reversed(mask.shape), reversed(batch)))
+        if mask.dim() > len(batch) or mask.shape[-1:] != batch[-1:] or not fits:
             raise ValueError(
-                f"mask must have shape (..., N) with N = {strength.shape[-1]}, "
+                f"mask must have shape (..., N) broadcastable to {tuple(batch)}, "
                 f"got {tuple(mask.shape)}"
             )
 
@@ -163,7 +167,7 @@ def normalized_laplacian(strength: Tensor, mask: Tensor | None = None) -> Tensor
         strength: (..., N, N) symmetric non-negative connectivity strengths.
         mask: optional (..., N) bool, False for absent agents (treated as isolated).
     """
-    _check_strength(strength, mask)
+    check_strength(strength, mask)
     return _normalized_laplacian(_prepare_strength(strength, mask)).to(strength.dtype)
 
 
@@ -461,7 +465,7 @@ def stable_heat_kernel(
     Returns:
         (..., N, N) tensor of the dtype of ``strength``, symmetric, with entries in [0, 1].
     """
-    _check_strength(strength, mask)
+    check_strength(strength, mask)
     if not delta > 0:
         raise ValueError(f"delta must be positive, got {delta}")
     grid = _as_times(times, strength.device)
@@ -493,7 +497,7 @@ def fixed_time_heat_kernel(
     Returns:
         (..., N, N) tensor of the dtype of ``strength``; gradients flow to ``strength``.
     """
-    _check_strength(strength, mask)
+    check_strength(strength, mask)
     s = _prepare_strength(strength, mask)
     p_tensor = torch.as_tensor(p, dtype=torch.float64, device=strength.device).detach()
     if bool((p_tensor < 0).any()):
