@@ -9,7 +9,7 @@ heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADD
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -73,9 +73,6 @@ class CDCConfig(DeterministicActorCriticConfig):
             raise ValueError(f"delta must be in (0, 1), got {self.delta}")
         if not self.time_step > 0.0:
             raise ValueError(f"time_step must be positive, got {self.time_step}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 class CDCRecipe(DeterministicActorCriticRecipe):

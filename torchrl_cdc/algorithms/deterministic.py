@@ -7,7 +7,7 @@ with gradient clipping, and the checkpoint state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import torch
@@ -41,6 +41,9 @@ class DeterministicActorCriticConfig:
     # and the actor's gradient vanishes.
     action_penalty: float = 1e-3
     schedule: OffPolicySchedule = field(default_factory=OffPolicySchedule)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
 
     def validate(self) -> None:
         if self.exploration not in EXPLORATIONS:

@@ -19,7 +19,7 @@ shared by the agents and act per agent or per pair, so the policy runs with any 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -60,9 +60,6 @@ class IPPOHeatKernelConfig(IPPOConfig):
             raise ValueError(f"delta must be in (0, 1), got {self.delta}")
         if self.message_dim <= 0:
             raise ValueError(f"message_dim must be positive, got {self.message_dim}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 class IPPOHeatKernelRecipe(IPPORecipe):

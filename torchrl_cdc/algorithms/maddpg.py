@@ -11,8 +11,7 @@ pre-activations that Lowe et al.'s code applies (``--action-penalty 0`` gives pl
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import dataclass
 
 import torch
 from torchrl.envs import EnvBase
@@ -29,9 +28,6 @@ from torchrl_cdc.modules import MLPCentralCritic, PolicyHead
 @dataclass
 class MADDPGConfig(DeterministicActorCriticConfig):
     hidden_sizes: tuple[int, ...] = (64, 64)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 class MADDPGRecipe(DeterministicActorCriticRecipe):
