@@ -195,9 +195,9 @@ def train_run(
     out = Path(runs_dir) / name
     extended_from = None
     if extend and not out.exists():
-        extended_from = _start_from_shorter_run(
-            Path(runs_dir) / run_name(variant, scenario, n_agents, seed), out, frames
-        )
+        shorter = _longest_shorter_run(Path(runs_dir), variant, scenario, n_agents, seed, frames)
+        if shorter is not None:
+            extended_from = _start_from_shorter_run(shorter, out, frames)
     command = [
         sys.executable,
         str(ROOT / "examples" / script),
@@ -300,6 +300,26 @@ def _relative(argument: str) -> str:
     return argument
 
 
+def _longest_shorter_run(
+    runs_dir: Path, variant: str, scenario: str, n_agents: int, seed: int, frames: int
+) -> Path | None:
+    """The finished run of the same variant, task and seed with the most frames below ``frames``.
+
+    Any budget counts: the protocol's (``cdc_line_N4_s0``) or another (``…_f1500000``, a
+    screen run), so that a screened candidate continues to the full budget.
+    """
+    base = run_name(variant, scenario, n_agents, seed)
+    candidates = [runs_dir / base, *runs_dir.glob(f"{base}_f*")]
+    finished = {}
+    for candidate in candidates:
+        report = candidate / "eval.json"
+        if report.is_file() and (candidate / "checkpoints" / "last.pt").is_file():
+            done = json.loads(report.read_text())["frames"]
+            if done < frames:
+                finished[candidate] = done
+    return max(finished, key=finished.get) if finished else None
+
+
 def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None:
     """Copy a finished run with a smaller budget to ``out``, to be resumed up to ``frames``.
 
@@ -341,8 +361,8 @@ def main() -> None:
     parser.add_argument(
         "--extend",
         action="store_true",
-        help="with --frames above the protocol's: continue the finished protocol-budget run "
-        "of the same variant, task, size and seed instead of starting from scratch",
+        help="continue the longest finished run of the same variant, task, size and seed with "
+        "fewer frames (any budget, screen runs included) instead of starting from scratch",
     )
     parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs" / "compare")
     parser.add_argument(

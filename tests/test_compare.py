@@ -142,3 +142,15 @@ def test_every_variants_flags_parse_with_its_entry_point():
     for variant, (script, flags) in compare.VARIANTS.items():
         parser = build_parser(algorithms[script], description=variant)
         parser.parse_args([*flags, "--scenario", "formation"])
+
+
+def test_extend_starts_from_the_longest_finished_shorter_run_of_any_budget(tmp_path):
+    compare = load_compare()
+    fake_run(tmp_path / "cdc_line_N4_s0_f1000000", 1_000_000)
+    fake_run(tmp_path / "cdc_line_N4_s0_f1500000", 1_500_000)
+    fake_run(tmp_path / "cdc_line_N4_s0_f3500000", 3_500_000)
+    fake_run(tmp_path / "cdc_line_N4_s1_f2000000", 2_000_000)
+    (tmp_path / "cdc_line_N4_s0_f2000000").mkdir()  # unfinished: no eval.json
+    found = compare._longest_shorter_run(tmp_path, "cdc", "line", 4, 0, 2_500_000)
+    assert found == tmp_path / "cdc_line_N4_s0_f1500000"
+    assert compare._longest_shorter_run(tmp_path, "cdc", "line", 4, 2, 2_500_000) is None
