@@ -252,3 +252,18 @@ def test_docs_reuse_example_runs():
     exec(compile(blocks[0], "docs/analysis.md", "exec"), namespace)
     assert torch.isfinite(namespace["losses"]["loss_objective"])
     assert namespace["batch"].get(("agents", "action")).shape == (16, 10, 4, 2)
+
+
+def test_shortfall_script_splits_the_matched_distance(runs, tmp_path):
+    script = load_script("benchmarks/shortfall.py")
+    out = tmp_path / "shortfall.json"
+    (row,) = script.main([str(runs["formation"]), "--episodes", "3", "--out", str(out)])
+    # Every matched target lies on the curve, so the curve is never farther than the target.
+    assert 0 <= row["shape_distance"] <= row["matched_distance"]
+    assert 0 <= row["spacing_share"] <= 1
+    assert row["agents_at_target"] <= row["agents_on_shape"]
+    payload = json.loads(out.read_text())
+    assert payload["runs"] == [row] and "shortfall.py" in payload["command"]
+    assert "| run | frames | success_at_end |" in out.with_suffix(".md").read_text()
+    with pytest.raises(SystemExit):
+        script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])

@@ -8,6 +8,7 @@ Built on the training layer (it loads run directories), so it sits beside
 * :mod:`.plots`: arena frames, GIF, heatmap and circular graph (paper Figs. 5-6).
 * :mod:`.communication`: everything of paper Section 4.4 for one run, written to a folder.
 * :mod:`.transfer`: a policy trained with one team size evaluated with others (paper Appendix A).
+* :mod:`.shortfall`: whether Formation/Line agents miss their targets by shape or by spacing.
 """
 
 from torchrl_cdc.analysis.centrality import (
@@ -25,6 +26,7 @@ from torchrl_cdc.analysis.rollout import (
     record_rollout,
     rollout_run,
 )
+from torchrl_cdc.analysis.shortfall import shape_distance, shortfall
 from torchrl_cdc.analysis.transfer import team_size_transfer, transfer_table_markdown
 
 __all__ = [
@@ -39,6 +41,8 @@ __all__ = [
     "load_run",
     "record_rollout",
     "rollout_run",
+    "shape_distance",
+    "shortfall",
     "team_size_transfer",
     "transfer_table_markdown",
 ]

@@ -1,0 +1,87 @@
+"""Shape or spacing: why trained Formation/Line runs miss success (see torchrl_cdc.analysis.shortfall).
+
+    python benchmarks/shortfall.py RUN_DIR [RUN_DIR ...] [--episodes 100]
+        [--out benchmarks/results/shortfall.json]
+
+For each run, greedy episodes of its best checkpoint on the evaluation seed; writes the JSON
+(command, code version, one row per run) and a Markdown table beside it (``.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import RESULTS, write_result  # noqa: E402
+
+from torchrl_cdc.analysis.rollout import rollout_run  # noqa: E402
+from torchrl_cdc.analysis.shortfall import SHAPED_TASKS, shortfall  # noqa: E402
+
+COLUMNS = (
+    "success_at_end",
+    "matched_distance",
+    "shape_distance",
+    "spacing_share",
+    "agents_on_shape",
+    "agents_at_target",
+)
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| run | frames | " + " | ".join(COLUMNS) + " |",
+        "|---" * (len(COLUMNS) + 2) + "|",
+    ]
+    for row in rows:
+        values = " | ".join(f"{row[column]:.3f}" for column in COLUMNS)
+        lines.append(f"| `{row['run']}` | {row['frames']:,} | {values} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--out", type=Path, default=RESULTS / "shortfall.json")
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser.parse_args(argv)
+    command = shlex.join(["python", "benchmarks/shortfall.py", *argv])
+    rows = []
+    for run_dir in args.run_dirs:
+        rollout, loaded = rollout_run(run_dir, episodes=args.episodes)
+        if rollout.scenario not in SHAPED_TASKS:
+            parser.error(f"{run_dir}: a {rollout.scenario} run; shortfall covers {SHAPED_TASKS}")
+        row = {
+            "run": run_dir.name,
+            "scenario": rollout.scenario,
+            "frames": loaded.checkpoint_frames,
+        }
+        rows.append({**row, **shortfall(rollout)})
+        print(table(rows[-1:]), end="")
+    path = write_result(
+        args.out.resolve(), {"command": command, "episodes": args.episodes, "runs": rows}
+    )
+    header = (
+        "# Shape or spacing: where trained runs miss success\n\n"
+        "At the end of greedy episodes: `matched_distance` to the matched target (the reward's), "
+        "`shape_distance` to the curve the targets lie on (Formation: the circle of radius 0.5; "
+        "Line: the segment between the landmarks), `spacing_share` = 1 - shape / matched (the "
+        "part only coordination can remove), and the fractions of agents within 0.05 of the "
+        "curve and of their target, all on the last step (`success_at_end`: every agent at "
+        "its target then; the paper's success counts an episode that got there at any step). "
+        "Means over episodes and agents.\n\n"
+        f"    {command}\n\n"
+    )
+    path.with_suffix(".md").write_text(header + table(rows))
+    print(f"wrote {path} and {path.with_suffix('.md')}")
+    return rows
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

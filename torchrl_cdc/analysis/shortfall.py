@@ -1,0 +1,74 @@
+"""Why a Formation or Line team misses success: the target shape, or the spacing on it.
+
+Both tasks succeed when every agent is within 0.05 of its matched target (paper Section 4.1).
+A team can miss that in two ways, which need different things from the policy:
+
+* **off the shape**: agents are not on the curve the targets lie on (the circle of radius 0.5
+  round the landmark; the segment ``L0``-``L1``). Each agent sees the landmarks, so its own
+  observation is enough to fix this.
+* **badly spaced on it**: agents are on the curve but bunched (two near one vertex, a gap
+  elsewhere). Agents do not observe each other, so only the messages (Eqs. 1 and 6) tell an
+  agent where the others are: this part of the shortfall measures the coordination the
+  communication has learned.
+
+:func:`shape_distance` is an agent's distance to the curve; :func:`shortfall` compares it with
+the matched target distance that the reward and success use, at the end of greedy episodes.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchrl_cdc.analysis.rollout import CommunicationRollout
+from torchrl_cdc.envs.formation import SUCCESS_DISTANCE, FormationScenario
+from torchrl_cdc.keys import AGENTS
+
+SHAPED_TASKS = ("formation", "line")
+
+
+def shape_distance(scenario: str, agents: Tensor, landmarks: Tensor) -> Tensor:
+    """Each agent's distance (E, N) to the curve its task's targets lie on.
+
+    ``agents`` is (E, N, 2), ``landmarks`` (E, L, 2) as in
+    :meth:`CommunicationRollout.final_positions`.
+    """
+    if scenario == "formation":
+        radius = torch.linalg.vector_norm(agents - landmarks[:, :1], dim=-1)
+        return (radius - FormationScenario.target_radius).abs()
+    if scenario == "line":
+        start, end = landmarks[:, :1], landmarks[:, 1:2]
+        direction = end - start
+        along = ((agents - start) * direction).sum(-1) / (direction * direction).sum(-1)
+        nearest = start + along.clamp(0, 1).unsqueeze(-1) * direction
+        return torch.linalg.vector_norm(agents - nearest, dim=-1)
+    raise ValueError(f"shape_distance covers {SHAPED_TASKS}, not {scenario!r}")
+
+
+def shortfall(rollout: CommunicationRollout) -> dict[str, float]:
+    """Shape against spacing at the end of the episodes of ``rollout``.
+
+    Returns, averaged over episodes and agents: ``matched_distance`` (to the matched target, as
+    the reward), ``shape_distance`` (to the curve), ``spacing_share`` (the part of the matched
+    distance the curve does not explain, ``1 - shape / matched``), ``agents_on_shape`` and
+    ``agents_at_target`` (fractions of agents within the success distance of each), and
+    ``success_at_end`` (every agent at its target on the last step; the paper's success counts
+    an episode that reached it at any step, so it can be higher).
+    """
+    agents, landmarks = rollout.final_positions()
+    on_curve = shape_distance(rollout.scenario, agents, landmarks)
+    last_step = (rollout.lengths.long() - 1).view(-1, 1, 1, 1)
+    per_step = rollout.rollout[("next", *AGENTS("info", "matched_distance"))]
+    matched = per_step.gather(1, last_step.expand(-1, 1, *per_step.shape[2:]))[:, 0, :, 0]
+    mean_matched = matched.mean().item()
+    return {
+        "matched_distance": mean_matched,
+        "shape_distance": on_curve.mean().item(),
+        "spacing_share": 1 - on_curve.mean().item() / mean_matched if mean_matched > 0 else 0.0,
+        "agents_on_shape": (on_curve < SUCCESS_DISTANCE).float().mean().item(),
+        "agents_at_target": (matched < SUCCESS_DISTANCE).float().mean().item(),
+        "success_at_end": (matched < SUCCESS_DISTANCE).all(-1).float().mean().item(),
+    }
+
+
+__all__ = ["SHAPED_TASKS", "shape_distance", "shortfall"]
