@@ -339,7 +339,7 @@ def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None
     return shorter.name
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -388,8 +388,11 @@ def main() -> None:
     )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
-    args = parser.parse_args()
-    extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    return parser.parse_args()
+
+
+def pending_runs(args: argparse.Namespace) -> list[tuple[str, str, int, int, int]]:
+    """The grid's runs not yet recorded in ``runs.jsonl``, as (variant, scenario, N, seed, frames)."""
     done = recorded()
     pending = []
     for scenario in args.scenarios:
@@ -400,6 +403,13 @@ def main() -> None:
                     frames = args.frames or default_frames(scenario, n_agents)
                     if run_name(variant, scenario, n_agents, seed, frames) not in done:
                         pending.append((variant, scenario, n_agents, seed, frames))
+    return pending
+
+
+def main() -> None:
+    args = parse_args()
+    extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    pending = pending_runs(args)
     print(f"{len(pending)} pending runs")
     for variant, scenario, n_agents, seed, frames in pending:
         print(" ", run_name(variant, scenario, n_agents, seed, frames))

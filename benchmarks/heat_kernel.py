@@ -98,7 +98,7 @@ def summary(times: list[float]) -> dict[str, float | list[float]]:
     }
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
     parser.add_argument("--batch", type=int, default=1024)
@@ -108,91 +108,95 @@ def main() -> None:
     parser.add_argument("--reference-repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true", help="print only")
-    args = parser.parse_args()
+    return parser.parse_args()
 
-    load_at_start = os.getloadavg()
-    results = {}
-    rows = []
-    for n in args.n_agents:
-        strength = sigmoid_graphs(args.batch, n, args.seed + n)
-        weight = torch.randn(args.batch, n, n, generator=torch.Generator().manual_seed(n))
-        fast = summary(
-            time_ms(
-                forward_backward(stable_heat_kernel, strength, weight), args.repeats, args.warmup
-            )
-        )
-        forward = summary(
-            time_ms(lambda s=strength: stable_heat_kernel(s), args.repeats, args.warmup)
-        )
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        one_thread = summary(
-            time_ms(forward_backward(stable_heat_kernel, strength, weight), args.repeats, 1)
-        )
-        torch.set_num_threads(threads)
 
-        ref_batch = min(args.reference_batch, args.batch)
-        ref_strength, ref_weight = strength[:ref_batch], weight[:ref_batch]
-        # Warm the reference's code paths on a few graphs: a full-size warm-up costs seconds.
-        forward_backward(reference_stable_heat_kernel, ref_strength[:8], ref_weight[:8])()
-        reference = summary(
-            time_ms(
-                forward_backward(reference_stable_heat_kernel, ref_strength, ref_weight),
-                args.reference_repeats,
-                warmup=0,
-            )
-        )
-        scale = args.batch / ref_batch
-        reference_ms = reference["median_ms"] * scale
-        max_error = (
-            (stable_heat_kernel(ref_strength) - reference_stable_heat_kernel(ref_strength))
-            .abs()
-            .max()
-            .item()
-        )
-        speedup = reference_ms / fast["median_ms"]
-        target = TARGET_MS.get(n)
-        results[f"n_agents={n}"] = {
-            "stable_heat_kernel_forward_backward": fast,
-            "stable_heat_kernel_forward_only": forward,
-            "stable_heat_kernel_forward_backward_one_thread": one_thread,
-            "reference_forward_backward": {
-                **reference,
-                "batch_timed": ref_batch,
-                "scaled_to_batch": args.batch,
-                "median_ms_at_batch": round(reference_ms, 1),
-            },
-            "speedup": round(speedup, 1),
-            "max_abs_error_vs_reference": max_error,
-            "target_ms": target,
-            "meets_time_target": None if target is None else fast["median_ms"] <= target,
-            "meets_speedup_target": speedup >= TARGET_SPEEDUP,
-        }
-        rows.append(
-            (n, fast, forward, one_thread, reference_ms, ref_batch, speedup, max_error, target)
-        )
-        print(f"N={n}: done", file=sys.stderr)
+def time_fast_path(strength: torch.Tensor, weight: torch.Tensor, args: argparse.Namespace):
+    """``stable_heat_kernel`` forward+backward, forward only, and forward+backward on one thread."""
+    fast = summary(
+        time_ms(forward_backward(stable_heat_kernel, strength, weight), args.repeats, args.warmup)
+    )
+    forward = summary(time_ms(lambda s=strength: stable_heat_kernel(s), args.repeats, args.warmup))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    one_thread = summary(
+        time_ms(forward_backward(stable_heat_kernel, strength, weight), args.repeats, 1)
+    )
+    torch.set_num_threads(threads)
+    return fast, forward, one_thread
 
-    print(f"\nbatch {args.batch}, float32, torch threads {torch.get_num_threads()}")
+
+def time_reference(ref_strength: torch.Tensor, ref_weight: torch.Tensor, repeats: int) -> dict:
+    # Warm the reference's code paths on a few graphs: a full-size warm-up costs seconds.
+    forward_backward(reference_stable_heat_kernel, ref_strength[:8], ref_weight[:8])()
+    return summary(
+        time_ms(
+            forward_backward(reference_stable_heat_kernel, ref_strength, ref_weight),
+            repeats,
+            warmup=0,
+        )
+    )
+
+
+def measure(n: int, args: argparse.Namespace) -> tuple[dict, tuple]:
+    """Times one team size; returns its JSON entry and its table row."""
+    strength = sigmoid_graphs(args.batch, n, args.seed + n)
+    weight = torch.randn(args.batch, n, n, generator=torch.Generator().manual_seed(n))
+    fast, forward, one_thread = time_fast_path(strength, weight, args)
+
+    ref_batch = min(args.reference_batch, args.batch)
+    ref_strength, ref_weight = strength[:ref_batch], weight[:ref_batch]
+    reference = time_reference(ref_strength, ref_weight, args.reference_repeats)
+    scale = args.batch / ref_batch
+    reference_ms = reference["median_ms"] * scale
+    max_error = (
+        (stable_heat_kernel(ref_strength) - reference_stable_heat_kernel(ref_strength))
+        .abs()
+        .max()
+        .item()
+    )
+    speedup = reference_ms / fast["median_ms"]
+    target = TARGET_MS.get(n)
+    result = {
+        "stable_heat_kernel_forward_backward": fast,
+        "stable_heat_kernel_forward_only": forward,
+        "stable_heat_kernel_forward_backward_one_thread": one_thread,
+        "reference_forward_backward": {
+            **reference,
+            "batch_timed": ref_batch,
+            "scaled_to_batch": args.batch,
+            "median_ms_at_batch": round(reference_ms, 1),
+        },
+        "speedup": round(speedup, 1),
+        "max_abs_error_vs_reference": max_error,
+        "target_ms": target,
+        "meets_time_target": None if target is None else fast["median_ms"] <= target,
+        "meets_speedup_target": speedup >= TARGET_SPEEDUP,
+    }
+    row = (n, fast, forward, one_thread, reference_ms, ref_batch, speedup, max_error, target)
+    return result, row
+
+
+def print_table(rows: list[tuple], batch: int) -> None:
+    print(f"\nbatch {batch}, float32, torch threads {torch.get_num_threads()}")
     header = (
         f"{'N':>3} {'fwd+bwd ms':>11} {'(min)':>8} {'fwd ms':>8} {'1 thread':>9} "
         f"{'reference ms':>13} {'speed-up':>9} {'max err':>9} {'target':>7}"
     )
     print(header)
     for n, fast, forward, one, reference_ms, ref_batch, speedup, error, target in rows:
-        scaled = "*" if ref_batch != args.batch else " "
+        scaled = "*" if ref_batch != batch else " "
         met = "-" if target is None else ("ok" if fast["median_ms"] <= target else "MISSED")
         print(
             f"{n:>3} {fast['median_ms']:>11.2f} {fast['min_ms']:>8.2f} {forward['median_ms']:>8.2f} "
             f"{one['median_ms']:>9.2f} {reference_ms:>12.0f}{scaled} {speedup:>8.0f}x "
             f"{error:>9.1e} {met:>7}"
         )
-    if any(row[5] != args.batch for row in rows):
-        print(f"* reference timed on {rows[0][5]} graphs and scaled linearly to {args.batch}")
-    print(f"load average at the end: {os.getloadavg()}")
+    if any(row[5] != batch for row in rows):
+        print(f"* reference timed on {rows[0][5]} graphs and scaled linearly to {batch}")
 
-    if args.no_write:
-        return
+
+def write(results: dict, args: argparse.Namespace, load_at_start: tuple) -> None:
     path = write_result(
         "heat_kernel.json",
         {
@@ -215,6 +219,21 @@ def main() -> None:
         },
     )
     print(f"wrote {path.relative_to(ROOT)}")
+
+
+def main() -> None:
+    args = parse_args()
+    load_at_start = os.getloadavg()
+    results = {}
+    rows = []
+    for n in args.n_agents:
+        results[f"n_agents={n}"], row = measure(n, args)
+        rows.append(row)
+        print(f"N={n}: done", file=sys.stderr)
+    print_table(rows, args.batch)
+    print(f"load average at the end: {os.getloadavg()}")
+    if not args.no_write:
+        write(results, args, load_at_start)
 
 
 if __name__ == "__main__":

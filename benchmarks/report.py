@@ -184,6 +184,11 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def verdict(holds: bool, complete: bool) -> str:
+    word = "holds" if holds else "does not hold"
+    return word if complete else f"{word} (provisional)"
+
+
 def target_lines(records: list[dict]) -> list[str]:
     """Issue #7's targets, judged from the protocol-budget records alone.
 
@@ -191,12 +196,14 @@ def target_lines(records: list[dict]) -> list[str]:
     """
     runs = protocol_runs(records)
     lines = ["## Targets (protocol budget only)", ""]
+    lines += success_target_lines(runs)
+    lines += baseline_target_lines(runs)
+    lines += ablation_target_lines(runs)
+    return lines + [""]
 
-    def verdict(holds: bool, complete: bool) -> str:
-        word = "holds" if holds else "does not hold"
-        return word if complete else f"{word} (provisional)"
 
-    lines.append("- CDC success rate ≥ 0.95 with N = 4 and ≥ 0.9 with N = 10:")
+def success_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[str]:
+    lines = ["- CDC success rate ≥ 0.95 with N = 4 and ≥ 0.9 with N = 10:"]
     for (task, n_agents), threshold in sorted(SUCCESS_TARGETS.items()):
         cdc = runs.get((task, n_agents, "cdc"), [])
         if not cdc:
@@ -208,7 +215,11 @@ def target_lines(records: list[dict]) -> list[str]:
             f"  - {task}, N = {n_agents}: {verdict(mean >= threshold, complete)}; "
             f"success {describe(cdc, 'success')} against {threshold}."
         )
-    lines.append("- CDC ahead of MADDPG and IPPO on each task's primary metric:")
+    return lines
+
+
+def baseline_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[str]:
+    lines = ["- CDC ahead of MADDPG and IPPO on each task's primary metric:"]
     for task, n_agents in sorted({(t, n) for t, n, _ in runs}):
         metric = PRIMARY_METRIC[task]
         cdc = runs.get((task, n_agents, "cdc"), [])
@@ -234,10 +245,14 @@ def target_lines(records: list[dict]) -> list[str]:
             f"  - {task}, N = {n_agents} ({metric}): {verdict(holds, complete)}; "
             f"cdc {describe(cdc, metric)}; {against}.{secondary}"
         )
-    lines.append(
+    return lines
+
+
+def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[str]:
+    lines = [
         "- The heat kernel ahead of every ablation on Formation, N = 4 (success, on the seeds "
         "both have run):"
-    )
+    ]
     for name in ABLATIONS:
         cdc, ablation, seeds = on_shared_seeds(
             runs.get(("formation", 4, "cdc"), []), runs.get(("formation", 4, name), [])
@@ -254,7 +269,7 @@ def target_lines(records: list[dict]) -> list[str]:
             f"{name} {mean_std(metric_values(ablation, 'success'))} "
             f"(reward {mean_std(metric_values(ablation, 'reward'))})."
         )
-    return lines + [""]
+    return lines
 
 
 MAIN_VARIANTS = ("cdc", "maddpg", "ippo", "ippo-norm-adv")

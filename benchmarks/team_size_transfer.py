@@ -35,7 +35,7 @@ from torchrl_cdc.analysis.transfer import (  # noqa: E402
 from torchrl_cdc.training.trainer import code_version  # noqa: E402
 
 
-def main(argv: list[str] | None = None) -> list[dict]:
+def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -50,6 +50,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=RESULTS / "team_size_transfer.json",
         help="result JSON; the Markdown table goes beside it (.md)",
     )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = make_parser()
     args = parser.parse_args(argv)
     reports = []
     for run_dir in args.run_dirs:
@@ -82,8 +87,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "seed": args.seed,
         "runs": reports,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2) + "\n")
+    write(payload, reports, args.out)
+    print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+    return reports
+
+
+def write(payload: dict, reports: list[dict], out: Path) -> None:
+    """The JSON payload at ``out`` and the Markdown tables beside it."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(payload, indent=2) + "\n")
     header = (
         "# Team-size transfer (paper Appendix A)\n\n"
         "Greedy policies evaluated with other team sizes than they were trained with; "
@@ -94,9 +106,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         f"{' (uncommitted changes)' if payload['code_version']['dirty'] else ''}.\n\n"
     )
     tables = "\n".join(transfer_table_markdown(report) for report in reports)
-    args.out.with_suffix(".md").write_text(header + tables)
-    print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
-    return reports
+    out.with_suffix(".md").write_text(header + tables)
 
 
 if __name__ == "__main__":

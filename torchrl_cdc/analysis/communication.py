@@ -19,6 +19,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from torch import Tensor
+
 from torchrl_cdc.analysis.centrality import (
     degree_statistics,
     degree_table_markdown,
@@ -32,7 +34,8 @@ from torchrl_cdc.analysis.plots import (
     save_frames,
     save_gif,
 )
-from torchrl_cdc.analysis.rollout import rollout_run
+from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
+from torchrl_cdc.training.run_loader import LoadedRun
 
 __all__ = ["analyse_communication"]
 
@@ -79,7 +82,23 @@ def analyse_communication(
         seed=seed,
         max_steps=max_steps,
     )
-    source = {
+    source = _source(run_dir, loaded, seed)
+    written: dict[str, Any] = {}
+    written.update(_write_frames(rollout, episode, out_dir, n_frames, gif, fps))
+    mean_heat = rollout.mean_heat_kernel(episode)
+    centrality = eigenvector_centrality(mean_heat)
+    written.update(_write_graph_figures(rollout, episode, out_dir, mean_heat, centrality))
+    degrees = {**source, **degree_statistics(rollout)}
+    written.update(_write_degree_tables(rollout, loaded, run_dir, out_dir, degrees))
+    graph = _graph_summary(rollout, episode, mean_heat, centrality)
+    (out_dir / "graph.json").write_text(json.dumps({**source, **graph}, indent=2) + "\n")
+    written["graph_json"] = str(out_dir / "graph.json")
+    return {"written": written, "degree_centrality": degrees}
+
+
+def _source(run_dir: Path, loaded: LoadedRun, seed: int) -> dict[str, Any]:
+    """Which run, checkpoint and seed the figures come from."""
+    return {
         "run": str(run_dir),
         "algorithm": loaded.algorithm,
         "checkpoint": loaded.checkpoint.name,
@@ -87,8 +106,19 @@ def analyse_communication(
         "trained_n_agents": loaded.train_config.n_agents,
         "seed": seed,
     }
-    written: dict[str, Any] = {}
+
+
+def _write_frames(
+    rollout: CommunicationRollout,
+    episode: int,
+    out_dir: Path,
+    n_frames: int | None,
+    gif: bool,
+    fps: int,
+) -> dict[str, Any]:
+    """Fig. 5: the graph on the arena at a few steps, as PNG frames, a strip and a GIF."""
     steps = frame_steps(int(rollout.lengths[episode]), n_frames)
+    written: dict[str, Any] = {}
     written["frames"] = [str(p) for p in save_frames(rollout, episode, out_dir / "frames", steps)]
     written["frames_strip"] = str(
         save_frame_strip(rollout, episode, out_dir / "frames_strip.png", steps)
@@ -97,26 +127,39 @@ def analyse_communication(
         written["gif"] = str(
             save_gif(rollout, episode, out_dir / f"episode_{episode}.gif", fps=fps)
         )
+    return written
 
-    mean_heat = rollout.mean_heat_kernel(episode)
-    centrality = eigenvector_centrality(mean_heat)
+
+def _write_graph_figures(
+    rollout: CommunicationRollout,
+    episode: int,
+    out_dir: Path,
+    mean_heat: Tensor,
+    centrality: Tensor,
+) -> dict[str, str]:
+    """Fig. 6: the episode-averaged H as a heatmap and as a circular graph."""
     label = f"{rollout.scenario} N={rollout.n_agents}, episode {episode}"
-    written["heatmap"] = str(
-        plot_heatmap(
-            mean_heat, out_dir / "heatmap.png", leaders=rollout.leaders, title=f"mean H, {label}"
-        )
+    heatmap = plot_heatmap(
+        mean_heat, out_dir / "heatmap.png", leaders=rollout.leaders, title=f"mean H, {label}"
     )
-    written["circular_graph"] = str(
-        plot_circular_graph(
-            mean_heat,
-            centrality,
-            out_dir / "circular_graph.png",
-            leaders=rollout.leaders,
-            title=f"eigenvector centrality, {label}",
-        )
+    circular = plot_circular_graph(
+        mean_heat,
+        centrality,
+        out_dir / "circular_graph.png",
+        leaders=rollout.leaders,
+        title=f"eigenvector centrality, {label}",
     )
+    return {"heatmap": str(heatmap), "circular_graph": str(circular)}
 
-    degrees = {**source, **degree_statistics(rollout)}
+
+def _write_degree_tables(
+    rollout: CommunicationRollout,
+    loaded: LoadedRun,
+    run_dir: Path,
+    out_dir: Path,
+    degrees: dict[str, Any],
+) -> dict[str, str]:
+    """Table 3: degree centrality at the first and the last step, as JSON and markdown."""
     (out_dir / "degree_centrality.json").write_text(json.dumps(degrees, indent=2) + "\n")
     table = (
         "Degree centrality (weighted degree of H^t, mean ± (std) over all agents of "
@@ -125,12 +168,18 @@ def analyse_communication(
         + degree_table_markdown([degrees])
     )
     (out_dir / "degree_centrality.md").write_text(table)
-    written["degree_centrality_json"] = str(out_dir / "degree_centrality.json")
-    written["degree_centrality_md"] = str(out_dir / "degree_centrality.md")
+    return {
+        "degree_centrality_json": str(out_dir / "degree_centrality.json"),
+        "degree_centrality_md": str(out_dir / "degree_centrality.md"),
+    }
 
+
+def _graph_summary(
+    rollout: CommunicationRollout, episode: int, mean_heat: Tensor, centrality: Tensor
+) -> dict[str, Any]:
+    """graph.json: the drawn episode's averaged H, every episode's centrality and metrics."""
     every_mean = [rollout.mean_heat_kernel(e) for e in range(rollout.n_episodes)]
-    graph = {
-        **source,
+    return {
         "scenario": rollout.scenario,
         "n_agents": rollout.n_agents,
         "episodes": rollout.n_episodes,
@@ -144,6 +193,3 @@ def analyse_communication(
         ],
         "metrics_per_episode": {k: v.tolist() for k, v in rollout.metrics.items()},
     }
-    (out_dir / "graph.json").write_text(json.dumps(graph, indent=2) + "\n")
-    written["graph_json"] = str(out_dir / "graph.json")
-    return {"written": written, "degree_centrality": degrees}

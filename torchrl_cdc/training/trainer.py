@@ -122,22 +122,7 @@ class Trainer:
         self.algorithm = algorithm
         self.algorithm_config = algorithm_config
         self.command = command
-        if resume and not (self.checkpoint_dir / "last.pt").is_file():
-            if not (self.out_dir / "config.json").is_file():
-                raise FileNotFoundError(f"--resume: {self.out_dir} holds no run")
-            print(
-                f"--resume: {self.out_dir} was stopped before its first checkpoint; "
-                "training it from the start with its saved configuration"
-            )
-            truncate_logs(self.out_dir, 0)
-            resume = False
-        self.resume = resume
-        if not resume and (self.checkpoint_dir / "last.pt").exists():
-            raise FileExistsError(
-                f"{self.out_dir} already holds a run; resume it with --resume or pick another --out"
-            )
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.checkpoint_dir.mkdir(exist_ok=True)
+        self.resume = resume = self._prepare_out_dir(resume)
 
         torch.manual_seed(config.seed)
         self.device = torch.device(config.device)
@@ -166,6 +151,25 @@ class Trainer:
             self._full_config(),
             resume_step=self.frames_done if resume else None,
         )
+
+    def _prepare_out_dir(self, resume: bool) -> bool:
+        """Create the run's folders; return whether there is a checkpoint to resume from."""
+        if resume and not (self.checkpoint_dir / "last.pt").is_file():
+            if not (self.out_dir / "config.json").is_file():
+                raise FileNotFoundError(f"--resume: {self.out_dir} holds no run")
+            print(
+                f"--resume: {self.out_dir} was stopped before its first checkpoint; "
+                "training it from the start with its saved configuration"
+            )
+            truncate_logs(self.out_dir, 0)
+            resume = False
+        if not resume and (self.checkpoint_dir / "last.pt").exists():
+            raise FileExistsError(
+                f"{self.out_dir} already holds a run; resume it with --resume or pick another --out"
+            )
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.checkpoint_dir.mkdir(exist_ok=True)
+        return resume
 
     def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
         return self.config.env_factory(num_envs, seed)
@@ -223,27 +227,13 @@ class Trainer:
     def _collect_and_learn(self, remaining: int) -> None:
         collector = self._make_collector(remaining)
         recent_returns: deque[float] = deque(maxlen=20)
-        progress = None
-        if self.config.progress_bar:
-            from tqdm.auto import tqdm
-
-            progress = tqdm(total=self.config.frames, initial=self.frames_done, unit="frames")
+        progress = self._progress_bar()
         window_start, window_frames = time.perf_counter(), 0
         try:
             batch_start = time.perf_counter()
             for batch in collector:
                 frames = batch.numel()
-                try:
-                    info = self.recipe.learn(batch)
-                except NonFiniteLossError as error:
-                    raise NonFiniteLossError(
-                        f"training stopped at frame {self.frames_done + frames:,}: {error}. "
-                        f"{self.checkpoint_dir / 'last.pt'} keeps the last good state; nothing "
-                        "was written from the failed update"
-                    ) from error
-                self.recipe.after_collection(frames)
-                if info and self.config.collector == "multisync":
-                    collector.update_policy_weights_()
+                info = self._learn(batch, collector)
                 self.frames_done += frames
                 window_frames += frames
                 self.train_seconds += time.perf_counter() - batch_start
@@ -254,27 +244,12 @@ class Trainer:
                 last_batch = self.frames_done >= self.config.frames
                 if now - window_start > 5.0 or self.frames_done >= self.next_eval or last_batch:
                     fps = window_frames / max(now - window_start, 1e-9)
-                    row = {"phase": "train", "frames": self.frames_done, "train/fps": round(fps, 1)}
-                    if recent_returns:
-                        row["train/episode_return"] = sum(recent_returns) / len(recent_returns)
-                    row.update({f"train/{k}": v for k, v in info.items()})
-                    self._log(row)
-                    if progress is not None:
-                        progress.set_postfix(
-                            fps=f"{fps:.0f}",
-                            ret=f"{row.get('train/episode_return', float('nan')):.2f}",
-                        )
+                    self._log_train_window(info, fps, recent_returns, progress)
                     window_start, window_frames = now, 0
                 if progress is not None:
                     progress.update(frames)
-                if self.frames_done >= self.next_eval:
-                    self._periodic_eval()
-                    while self.next_eval <= self.frames_done:
-                        self.next_eval += self.config.eval_every
-                    self._save("last.pt")
+                if self._evaluate_or_checkpoint():
                     window_start, window_frames = time.perf_counter(), 0
-                elif time.monotonic() - self._last_save > self.config.checkpoint_every_seconds:
-                    self._save("last.pt")
                 batch_start = time.perf_counter()
         except KeyboardInterrupt:
             self._save("last.pt")
@@ -284,6 +259,56 @@ class Trainer:
             if progress is not None:
                 progress.close()
         self._save("last.pt")
+
+    def _progress_bar(self):
+        if not self.config.progress_bar:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.config.frames, initial=self.frames_done, unit="frames")
+
+    def _learn(self, batch: TensorDictBase, collector) -> dict[str, float]:
+        """One update of the recipe on a collected batch, and the collector's weights after it."""
+        frames = batch.numel()
+        try:
+            info = self.recipe.learn(batch)
+        except NonFiniteLossError as error:
+            raise NonFiniteLossError(
+                f"training stopped at frame {self.frames_done + frames:,}: {error}. "
+                f"{self.checkpoint_dir / 'last.pt'} keeps the last good state; nothing "
+                "was written from the failed update"
+            ) from error
+        self.recipe.after_collection(frames)
+        if info and self.config.collector == "multisync":
+            collector.update_policy_weights_()
+        return info
+
+    def _log_train_window(
+        self, info: dict[str, float], fps: float, recent_returns: deque[float], progress
+    ) -> None:
+        row = {"phase": "train", "frames": self.frames_done, "train/fps": round(fps, 1)}
+        if recent_returns:
+            row["train/episode_return"] = sum(recent_returns) / len(recent_returns)
+        row.update({f"train/{k}": v for k, v in info.items()})
+        self._log(row)
+        if progress is not None:
+            progress.set_postfix(
+                fps=f"{fps:.0f}",
+                ret=f"{row.get('train/episode_return', float('nan')):.2f}",
+            )
+
+    def _evaluate_or_checkpoint(self) -> bool:
+        """Evaluate and save ``last.pt`` when an evaluation is due (then return True), else save
+        ``last.pt`` when the last save is older than ``checkpoint_every_seconds``."""
+        if self.frames_done >= self.next_eval:
+            self._periodic_eval()
+            while self.next_eval <= self.frames_done:
+                self.next_eval += self.config.eval_every
+            self._save("last.pt")
+            return True
+        if time.monotonic() - self._last_save > self.config.checkpoint_every_seconds:
+            self._save("last.pt")
+        return False
 
     def _periodic_eval(self) -> dict[str, dict[str, float]]:
         metrics = evaluate(self.recipe.policy, self.eval_env, self.config.eval_episodes)
