@@ -16,7 +16,13 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, LazyTensorStorage, OneHot, TensorDictReplayBuffer
+from torchrl.data import (
+    Bounded,
+    LazyTensorStorage,
+    OneHot,
+    TensorDictReplayBuffer,
+    TensorSpec,
+)
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP, OneHotCategorical, ProbabilisticActor, TanhNormal
@@ -25,6 +31,7 @@ from torchrl.objectives.multiagent import IPPOLoss
 
 from torchrl_cdc.algorithms.base import Recipe, broadcast_group_flags, ensure_finite
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.modules.policy_head import per_agent_bounds
 
 
 @dataclass
@@ -71,48 +78,59 @@ class IPPORecipe(Recipe):
         observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
         action_spec = env.full_action_spec[AGENTS.action]
         n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
-        discrete = isinstance(action_spec, OneHot)
-        if not discrete and not isinstance(action_spec, Bounded):
-            raise ValueError(f"IPPO supports Bounded or OneHot action specs, got {action_spec}")
-
-        if discrete:
-            backbone = self.policy_backbone(observation_dim, n_agents, action_dim, [AGENTS.logits])
-            self.policy = ProbabilisticActor(
-                backbone,
-                in_keys={"logits": AGENTS.logits},
-                out_keys=[AGENTS.action],
-                distribution_class=OneHotCategorical,
-                return_log_prob=True,
-            )
-        else:
-            low, high = action_spec.space.low, action_spec.space.high
-            while low.ndim > 1:
-                low, high = low[0], high[0]
-            backbone = self.policy_backbone(
-                observation_dim, n_agents, 2 * action_dim, [AGENTS("loc"), AGENTS("scale")]
-            )
-            self.policy = ProbabilisticActor(
-                backbone,
-                in_keys=[AGENTS("loc"), AGENTS("scale")],
-                out_keys=[AGENTS.action],
-                distribution_class=TanhNormal,
-                distribution_kwargs={"low": low.to(self.device), "high": high.to(self.device)},
-                return_log_prob=True,
-            )
+        self.policy = self._make_policy(observation_dim, n_agents, action_dim, action_spec)
         self.collector_policy = self.policy
         critic = TensorDictModule(
             self.agent_mlp(observation_dim, n_agents, 1),
             in_keys=[AGENTS.observation],
             out_keys=[AGENTS("state_value")],
         )
-        self.loss_module = IPPOLoss(
+        self.loss_module = self._make_loss(critic)
+        self.optimizer = torch.optim.Adam(self.loss_module.parameters(), lr=config.lr)
+        self.frames_seen = 0
+        self.updates_done = 0
+
+    def _make_policy(
+        self, observation_dim: int, n_agents: int, action_dim: int, action_spec: TensorSpec
+    ) -> ProbabilisticActor:
+        """A one-hot categorical on logits for discrete actions, else a ``TanhNormal`` bounded
+        to the action spec; the network is :meth:`policy_backbone`'s."""
+        discrete = isinstance(action_spec, OneHot)
+        if not discrete and not isinstance(action_spec, Bounded):
+            raise ValueError(f"IPPO supports Bounded or OneHot action specs, got {action_spec}")
+        if discrete:
+            backbone = self.policy_backbone(observation_dim, n_agents, action_dim, [AGENTS.logits])
+            return ProbabilisticActor(
+                backbone,
+                in_keys={"logits": AGENTS.logits},
+                out_keys=[AGENTS.action],
+                distribution_class=OneHotCategorical,
+                return_log_prob=True,
+            )
+        low, high = per_agent_bounds(action_spec)
+        backbone = self.policy_backbone(
+            observation_dim, n_agents, 2 * action_dim, [AGENTS("loc"), AGENTS("scale")]
+        )
+        return ProbabilisticActor(
+            backbone,
+            in_keys=[AGENTS("loc"), AGENTS("scale")],
+            out_keys=[AGENTS.action],
+            distribution_class=TanhNormal,
+            distribution_kwargs={"low": low.to(self.device), "high": high.to(self.device)},
+            return_log_prob=True,
+        )
+
+    def _make_loss(self, critic: TensorDictModule) -> IPPOLoss:
+        """TorchRL's ``IPPOLoss`` on the group's keys, with GAE."""
+        config = self.config
+        loss_module = IPPOLoss(
             self.policy,
             critic,
             clip_epsilon=config.clip_epsilon,
             entropy_coeff=config.entropy_coeff,
             normalize_advantage=config.normalize_advantage,
         )
-        self.loss_module.set_keys(
+        loss_module.set_keys(
             reward=AGENTS.reward,
             action=AGENTS.action,
             sample_log_prob=AGENTS("action_log_prob"),
@@ -120,12 +138,10 @@ class IPPORecipe(Recipe):
             done=AGENTS.done,
             terminated=AGENTS.terminated,
         )
-        self.loss_module.make_value_estimator(
+        loss_module.make_value_estimator(
             ValueEstimators.GAE, gamma=config.gamma, lmbda=config.lmbda
         )
-        self.optimizer = torch.optim.Adam(self.loss_module.parameters(), lr=config.lr)
-        self.frames_seen = 0
-        self.updates_done = 0
+        return loss_module
 
     def agent_mlp(self, observation_dim: int, n_agents: int, outputs: int) -> MultiAgentMLP:
         """A per-agent MLP on each agent's own observation, parameters shared by the agents."""

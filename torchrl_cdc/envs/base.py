@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import torch
-from vmas.simulator.core import Agent, Landmark, Sphere, World
+from vmas.simulator.core import Agent, Entity, Landmark, Sphere, World
 from vmas.simulator.dynamics.common import Dynamics
 from vmas.simulator.scenario import BaseScenario
 from vmas.simulator.utils import Color
@@ -41,6 +41,12 @@ ARENA_HALF_WIDTH = 1.0
 
 # Unit force of each MPE discrete action: no-op, -x, +x, -y, +y.
 MPE_DISCRETE_FORCES = ((0.0, 0.0), (-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
+
+
+def check_positive_int(name: str, value: Any) -> None:
+    """Raise ValueError unless ``value`` is an int (not a bool) of at least 1."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
 
 
 class FiveWayDiscreteDynamics(Dynamics):
@@ -96,6 +102,8 @@ class SwarmScenario(BaseScenario):
     min_agents: ClassVar[int] = 2
     default_n_agents: ClassVar[int] = 4
     scenario_defaults: ClassVar[Mapping[str, Any]] = {}
+    agent_radius: ClassVar[float]
+    landmark_radius: ClassVar[float]
 
     # ----------------------------------------------------------------- configuration
     @classmethod
@@ -209,28 +217,38 @@ class SwarmScenario(BaseScenario):
                 "action_size": 1,
                 "discrete_action_nvec": [5],
             }
-        return Agent(
-            name=f"agent_{index}",
-            shape=Sphere(radius=radius),
-            collide=collide,
-            rotatable=False,
+        return _sphere(
+            Agent,
+            f"agent_{index}",
+            radius,
+            collide,
+            color,
             mass=AGENT_MASS,
             u_range=1.0,
             u_multiplier=FORCE_MULTIPLIER,
-            color=color,
             **discrete,
         )
 
     @staticmethod
     def make_landmark(index: int, radius: float) -> Landmark:
-        return Landmark(
-            name=f"landmark_{index}",
-            shape=Sphere(radius=radius),
-            collide=False,
-            movable=False,
-            rotatable=False,
-            color=Color.BLACK,
-        )
+        return _sphere(Landmark, f"landmark_{index}", radius, False, Color.BLACK, movable=False)
+
+    def add_agents(self, world: World, collide: bool) -> None:
+        """``n_agents`` agents of radius :attr:`agent_radius`, coloured by :meth:`agent_color`."""
+        for i in range(self.n_agents):
+            world.add_agent(self.make_agent(i, self.agent_radius, collide, self.agent_color(i)))
+
+    def add_landmarks(self, world: World, count: int) -> None:
+        for i in range(count):
+            world.add_landmark(self.make_landmark(i, self.landmark_radius))
+
+    def agent_color(self, index: int) -> Color:
+        return Color.BLUE
+
+    def scatter_agents(self, env_index: int | None) -> None:
+        """Place every agent uniformly at random in the arena."""
+        positions = self.uniform(env_index, self.n_agents, ARENA_HALF_WIDTH)
+        self.place(self.world.agents, positions, env_index)
 
     def batch_size_for(self, env_index: int | None) -> int:
         return self.world.batch_dim if env_index is None else 1
@@ -263,3 +281,17 @@ class SwarmScenario(BaseScenario):
 
     def agent_velocities(self) -> torch.Tensor:
         return torch.stack([agent.state.vel for agent in self.world.agents], dim=1)
+
+
+def _sphere(
+    kind: type[Entity], name: str, radius: float, collide: bool, color: Color, **kwargs: Any
+) -> Entity:
+    """A non-rotating sphere entity (an agent or a landmark) of the particle world."""
+    return kind(
+        name=name,
+        shape=Sphere(radius=radius),
+        collide=collide,
+        rotatable=False,
+        color=color,
+        **kwargs,
+    )

@@ -29,7 +29,7 @@ import torch
 from vmas.simulator.core import World
 
 from torchrl_cdc.envs.assignment import matched_costs, min_cost_assignment
-from torchrl_cdc.envs.base import ARENA_HALF_WIDTH, SwarmScenario
+from torchrl_cdc.envs.base import SwarmScenario
 
 SUCCESS_DISTANCE = 0.05
 DISTANCE_CLIP = 2.0
@@ -51,33 +51,48 @@ def assignment_outcome(positions: torch.Tensor, targets: torch.Tensor) -> dict[s
     }
 
 
-class FormationScenario(SwarmScenario):
-    """Formation Control: form a regular ``N``-gon of radius 0.5 around the landmark."""
+class TargetMatchingScenario(SwarmScenario):
+    """Formation and Line Control: agents matched to targets set by landmarks.
 
-    name: ClassVar[str] = "formation"
+    Both score a step with :func:`assignment_outcome`, last 50 steps and take the kwargs
+    ``collisions`` and ``terminate_on_success``. Subclasses set :attr:`n_landmarks` and
+    allocate their per-environment buffers in :meth:`build_buffers`.
+    """
+
     horizon: ClassVar[int] = 50
     scenario_defaults: ClassVar[dict[str, Any]] = {
         "collisions": True,
         "terminate_on_success": False,
     }
+    n_landmarks: ClassVar[int]
+
+    def build_entities(self, world: World) -> None:
+        self.add_agents(world, self.config["collisions"])
+        self.add_landmarks(world, self.n_landmarks)
+        self.build_buffers(world)
+
+    def build_buffers(self, world: World) -> None:
+        raise NotImplementedError
+
+
+class FormationScenario(TargetMatchingScenario):
+    """Formation Control: form a regular ``N``-gon of radius 0.5 around the landmark."""
+
+    name: ClassVar[str] = "formation"
+    n_landmarks: ClassVar[int] = 1
     agent_radius: ClassVar[float] = 0.05
     landmark_radius: ClassVar[float] = 0.03
     landmark_half_width: ClassVar[float] = 0.5
     target_radius: ClassVar[float] = 0.5
 
-    def build_entities(self, world: World) -> None:
-        for i in range(self.n_agents):
-            world.add_agent(self.make_agent(i, self.agent_radius, self.config["collisions"]))
-        world.add_landmark(self.make_landmark(0, self.landmark_radius))
+    def build_buffers(self, world: World) -> None:
         self.landmark_pos = torch.zeros(world.batch_dim, world.dim_p, device=world.device)
         self._vertex_angles = torch.arange(
             self.n_agents, device=world.device, dtype=torch.float32
         ) * (2 * math.pi / self.n_agents)
 
     def reset_entities(self, env_index: int | None) -> None:
-        self.place(
-            self.world.agents, self.uniform(env_index, self.n_agents, ARENA_HALF_WIDTH), env_index
-        )
+        self.scatter_agents(env_index)
         landmark = self.uniform(env_index, 1, self.landmark_half_width)
         self.place(self.world.landmarks, landmark, env_index)
         self.store(self.landmark_pos, landmark[:, 0], env_index)

@@ -26,32 +26,24 @@ from typing import Any, ClassVar
 import torch
 from vmas.simulator.core import World
 
-from torchrl_cdc.envs.base import ARENA_HALF_WIDTH, SwarmScenario
-from torchrl_cdc.envs.formation import assignment_outcome
+from torchrl_cdc.envs.base import ARENA_HALF_WIDTH
+from torchrl_cdc.envs.formation import TargetMatchingScenario, assignment_outcome
 
 LINE_LENGTH = 1.25
 TURN_STEP = math.radians(5)
 TURN_CANDIDATES = 72  # a full turn in 5 degree steps
 
 
-class LineScenario(SwarmScenario):
+class LineScenario(TargetMatchingScenario):
     """Line Control: spread evenly along the segment between the two landmarks."""
 
     name: ClassVar[str] = "line"
-    horizon: ClassVar[int] = 50
-    scenario_defaults: ClassVar[dict[str, Any]] = {
-        "collisions": True,
-        "terminate_on_success": False,
-    }
+    n_landmarks: ClassVar[int] = 2
     agent_radius: ClassVar[float] = 0.03
     landmark_radius: ClassVar[float] = 0.02
     start_half_width: ClassVar[float] = 0.25
 
-    def build_entities(self, world: World) -> None:
-        for i in range(self.n_agents):
-            world.add_agent(self.make_agent(i, self.agent_radius, self.config["collisions"]))
-        for i in range(2):
-            world.add_landmark(self.make_landmark(i, self.landmark_radius))
+    def build_buffers(self, world: World) -> None:
         self.landmark_pos = torch.zeros(world.batch_dim, 2, world.dim_p, device=world.device)
         self.target_pos = torch.zeros(
             world.batch_dim, self.n_agents, world.dim_p, device=world.device
@@ -59,9 +51,7 @@ class LineScenario(SwarmScenario):
 
     def reset_entities(self, env_index: int | None) -> None:
         device = self.world.device
-        self.place(
-            self.world.agents, self.uniform(env_index, self.n_agents, ARENA_HALF_WIDTH), env_index
-        )
+        self.scatter_agents(env_index)
         start = self.uniform(env_index, 1, self.start_half_width)[:, 0]  # [b, 2]
         first_turn = 2 * math.pi * torch.rand(start.shape[0], 1, device=device)
         turns = first_turn + TURN_STEP * torch.arange(TURN_CANDIDATES, device=device)

@@ -16,17 +16,23 @@ Navigation Control instead, see :mod:`.pettingzoo`.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from torchrl.envs import EnvBase, TransformedEnv, VmasEnv
 from torchrl.envs.transforms import Compose, RewardSum, StepCounter
 
-from torchrl_cdc.envs.base import SwarmScenario
+from torchrl_cdc.envs.base import SwarmScenario, check_positive_int
 from torchrl_cdc.envs.formation import FormationScenario
 from torchrl_cdc.envs.line import LineScenario
 from torchrl_cdc.envs.navigation import NavigationScenario
 from torchrl_cdc.envs.pack import PackScenario
-from torchrl_cdc.envs.pettingzoo import PETTINGZOO_SCENARIOS, make_pettingzoo_env, pettingzoo_info
+from torchrl_cdc.envs.pettingzoo import (
+    PETTINGZOO_SCENARIOS,
+    PettingZooTaskInfo,
+    make_pettingzoo_env,
+    pettingzoo_info,
+)
 from torchrl_cdc.keys import AGENTS
 
 SCENARIO_CLASSES: dict[str, type[SwarmScenario]] = {
@@ -34,6 +40,7 @@ SCENARIO_CLASSES: dict[str, type[SwarmScenario]] = {
     for scenario in (NavigationScenario, FormationScenario, LineScenario, PackScenario)
 }
 SCENARIOS: tuple[str, ...] = tuple(SCENARIO_CLASSES)
+T = TypeVar("T")
 
 
 def make_env(
@@ -83,14 +90,34 @@ def make_env(
     if "mpe_discrete_actions" in scenario_kwargs:
         raise ValueError("mpe_discrete_actions is set by continuous_actions; do not pass it")
     config = scenario_class.validate_config(n_agents, scenario_kwargs)
-    _check_positive_int("num_envs", num_envs)
+    check_positive_int("num_envs", num_envs)
     if max_steps is not None:
-        _check_positive_int("max_steps", max_steps)
+        check_positive_int("max_steps", max_steps)
+    base = _vmas_env(scenario_class, n_agents, num_envs, seed, device, continuous_actions, config)
+    horizon = scenario_class.horizon if max_steps is None else max_steps
+    return TransformedEnv(
+        base,
+        Compose(
+            StepCounter(max_steps=horizon),
+            RewardSum(in_keys=[base.reward_key], out_keys=[AGENTS.episode_reward]),
+        ),
+    )
+
+
+def _vmas_env(
+    scenario_class: type[SwarmScenario],
+    n_agents: int,
+    num_envs: int,
+    seed: int | None,
+    device: str,
+    continuous_actions: bool,
+    config: dict[str, Any],
+) -> VmasEnv:
     # The horizon is a time limit, not a terminal state: VMAS's own ``max_steps`` would set
     # ``terminated`` at the last step, and TD targets would then stop bootstrapping at a state the
     # agents cannot tell apart from the others (observations carry no clock). ``StepCounter``
     # marks it ``truncated`` instead, as MPE's training loops did.
-    base = VmasEnv(
+    return VmasEnv(
         scenario_class(),
         num_envs=num_envs,
         device=device,
@@ -102,14 +129,6 @@ def make_env(
         mpe_discrete_actions=not continuous_actions,
         **config,
     )
-    horizon = scenario_class.horizon if max_steps is None else max_steps
-    return TransformedEnv(
-        base,
-        Compose(
-            StepCounter(max_steps=horizon),
-            RewardSum(in_keys=[base.reward_key], out_keys=[AGENTS.episode_reward]),
-        ),
-    )
 
 
 def scenario_name(env: EnvBase) -> str:
@@ -117,27 +136,34 @@ def scenario_name(env: EnvBase) -> str:
 
     The PettingZoo ``simple_spread_v3`` env counts as ``"navigation"``.
     """
-    scenario = _swarm_scenario(env)
-    if scenario is not None:
-        return scenario.name
-    info = pettingzoo_info(env)
-    if info is not None:
-        return info.task
-    raise ValueError(f"{type(env).__name__} was not built by torchrl_cdc.envs.make_env")
+    return _describe(env, lambda scenario: scenario.name, lambda info: info.task)
 
 
 def episode_horizon(env: EnvBase) -> int:
     """The fixed episode length of an env built by :func:`make_env`."""
+    return _describe(env, lambda _scenario: _step_counter_horizon(env), lambda info: info.horizon)
+
+
+def _describe(
+    env: EnvBase,
+    of_vmas: Callable[[SwarmScenario], T],
+    of_pettingzoo: Callable[[PettingZooTaskInfo], T],
+) -> T:
+    """``of_vmas`` of the env's VMAS scenario, or ``of_pettingzoo`` of its PettingZoo task."""
     scenario = _swarm_scenario(env)
     if scenario is not None:
-        counter = _step_counter(env)
-        if counter is None or counter.max_steps is None:
-            raise ValueError("env has no episode horizon (no StepCounter with max_steps)")
-        return int(counter.max_steps)
+        return of_vmas(scenario)
     info = pettingzoo_info(env)
     if info is not None:
-        return info.horizon
+        return of_pettingzoo(info)
     raise ValueError(f"{type(env).__name__} was not built by torchrl_cdc.envs.make_env")
+
+
+def _step_counter_horizon(env: EnvBase) -> int:
+    counter = _step_counter(env)
+    if counter is None or counter.max_steps is None:
+        raise ValueError("env has no episode horizon (no StepCounter with max_steps)")
+    return int(counter.max_steps)
 
 
 def scenario_of(env: EnvBase) -> SwarmScenario:
@@ -165,8 +191,3 @@ def _swarm_scenario(env: EnvBase) -> SwarmScenario | None:
         return None
     scenario = base._env.scenario
     return scenario if isinstance(scenario, SwarmScenario) else None
-
-
-def _check_positive_int(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")

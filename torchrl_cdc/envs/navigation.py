@@ -45,10 +45,8 @@ class NavigationScenario(SwarmScenario):
 
     def build_entities(self, world: World) -> None:
         n = self.n_agents
-        for i in range(n):
-            world.add_agent(self.make_agent(i, self.agent_radius, collide=True))
-        for i in range(n):
-            world.add_landmark(self.make_landmark(i, self.landmark_radius))
+        self.add_agents(world, collide=True)
+        self.add_landmarks(world, n)
         self.landmark_pos = torch.zeros(world.batch_dim, n, world.dim_p, device=world.device)
         index = torch.arange(n, device=world.device)
         # others[i] lists the agents other than i, in index order.
@@ -57,7 +55,7 @@ class NavigationScenario(SwarmScenario):
 
     def reset_entities(self, env_index: int | None) -> None:
         n = self.n_agents
-        self.place(self.world.agents, self.uniform(env_index, n, ARENA_HALF_WIDTH), env_index)
+        self.scatter_agents(env_index)
         landmarks = self.uniform(env_index, n, ARENA_HALF_WIDTH)
         self.place(self.world.landmarks, landmarks, env_index)
         self.store(self.landmark_pos, landmarks, env_index)

@@ -64,11 +64,12 @@ class PackScenario(SwarmScenario):
         if config["catch_radius"] <= 0:
             raise ValueError(f"pack: catch_radius must be > 0, got {config['catch_radius']}")
 
+    def agent_color(self, index: int) -> Color:
+        return Color.RED if index < N_LEADERS else Color.BLUE
+
     def build_entities(self, world: World) -> None:
-        for i in range(self.n_agents):
-            color = Color.RED if i < N_LEADERS else Color.BLUE
-            world.add_agent(self.make_agent(i, self.agent_radius, self.config["collisions"], color))
-        world.add_landmark(self.make_landmark(0, self.landmark_radius))
+        self.add_agents(world, self.config["collisions"])
+        self.add_landmarks(world, 1)
         batch, device = world.batch_dim, world.device
         self.landmark_pos = torch.zeros(batch, world.dim_p, device=device)
         self.caught = torch.zeros(batch, dtype=torch.bool, device=device)
@@ -77,9 +78,7 @@ class PackScenario(SwarmScenario):
         self._is_leader = (torch.arange(self.n_agents, device=device) < N_LEADERS).view(1, -1, 1)
 
     def reset_entities(self, env_index: int | None) -> None:
-        self.place(
-            self.world.agents, self.uniform(env_index, self.n_agents, ARENA_HALF_WIDTH), env_index
-        )
+        self.scatter_agents(env_index)
         landmark = self.uniform(env_index, 1, ARENA_HALF_WIDTH)
         self.place(self.world.landmarks, landmark, env_index)
         self.store(self.landmark_pos, landmark[:, 0], env_index)

@@ -33,6 +33,7 @@ from typing import Any
 from torchrl.envs import EnvBase, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import RewardSum
 
+from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.keys import AGENTS, GROUP
 
 PETTINGZOO_SCENARIOS: tuple[str, ...] = ("simple_spread_v3",)
@@ -83,24 +84,8 @@ def make_pettingzoo_env(
         ImportError: mpe2/pettingzoo is not installed.
         ValueError: unknown name, team size or kwargs.
     """
-    if name not in PETTINGZOO_SCENARIOS:
-        raise ValueError(f"unknown PettingZoo task {name!r}; choose one of {PETTINGZOO_SCENARIOS}")
-    if isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 2:
-        raise ValueError(f"{name} needs an int n_agents >= 2, got {n_agents!r}")
-    unknown = sorted(set(scenario_kwargs) - set(_KWARG_DEFAULTS))
-    if unknown:
-        raise ValueError(f"unknown {name} kwargs {unknown}; valid ones: {sorted(_KWARG_DEFAULTS)}")
-    for label, value in (("num_envs", num_envs), ("max_steps", max_steps)):
-        if value is not None and (
-            isinstance(value, bool) or not isinstance(value, int) or value < 1
-        ):
-            raise ValueError(f"{label} must be a positive int, got {value!r}")
-    try:
-        import mpe2  # noqa: F401
-    except ImportError as error:
-        raise ImportError(
-            "the PettingZoo path needs mpe2: pip install 'torchrl-cdc[pettingzoo]'"
-        ) from error
+    _check_arguments(name, n_agents, num_envs, max_steps, scenario_kwargs)
+    _require_mpe2()
     horizon = _DEFAULT_HORIZON[name] if max_steps is None else max_steps
     options = {**_KWARG_DEFAULTS, **scenario_kwargs}
     makers = [
@@ -122,6 +107,34 @@ def make_pettingzoo_env(
     return TransformedEnv(
         base, RewardSum(in_keys=[AGENTS.reward], out_keys=[AGENTS.episode_reward])
     )
+
+
+def _check_arguments(
+    name: str,
+    n_agents: Any,
+    num_envs: Any,
+    max_steps: Any,
+    scenario_kwargs: dict[str, Any],
+) -> None:
+    if name not in PETTINGZOO_SCENARIOS:
+        raise ValueError(f"unknown PettingZoo task {name!r}; choose one of {PETTINGZOO_SCENARIOS}")
+    if isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 2:
+        raise ValueError(f"{name} needs an int n_agents >= 2, got {n_agents!r}")
+    unknown = sorted(set(scenario_kwargs) - set(_KWARG_DEFAULTS))
+    if unknown:
+        raise ValueError(f"unknown {name} kwargs {unknown}; valid ones: {sorted(_KWARG_DEFAULTS)}")
+    for label, value in (("num_envs", num_envs), ("max_steps", max_steps)):
+        if value is not None:
+            check_positive_int(label, value)
+
+
+def _require_mpe2() -> None:
+    try:
+        import mpe2  # noqa: F401
+    except ImportError as error:
+        raise ImportError(
+            "the PettingZoo path needs mpe2: pip install 'torchrl-cdc[pettingzoo]'"
+        ) from error
 
 
 def pettingzoo_info(env: EnvBase) -> PettingZooTaskInfo | None:

@@ -23,7 +23,26 @@ from torchrl.modules import MLP
 from torchrl_cdc.keys import AGENTS
 
 
-class ContinuousHead(nn.Module):
+class _MLPHead(nn.Module):
+    """``phi_p``: an MLP from the message ``m_u`` to ``outputs`` values."""
+
+    def __init__(
+        self,
+        message_dim: int,
+        outputs: int,
+        hidden_sizes: Sequence[int],
+        activation: type[nn.Module],
+    ) -> None:
+        super().__init__()
+        self.net = MLP(
+            in_features=message_dim,
+            out_features=outputs,
+            num_cells=list(hidden_sizes),
+            activation_class=activation,
+        )
+
+
+class ContinuousHead(_MLPHead):
     """Deterministic bounded action ``low + (tanh(x) + 1) / 2 * (high - low)``, and ``x`` itself.
 
     ``x`` (the pre-activation) is returned so that a loss can keep it out of ``tanh``'s flat
@@ -39,13 +58,7 @@ class ContinuousHead(nn.Module):
         hidden_sizes: Sequence[int] = (64, 64),
         activation: type[nn.Module] = nn.ReLU,
     ) -> None:
-        super().__init__()
-        self.net = MLP(
-            in_features=message_dim,
-            out_features=action_dim,
-            num_cells=list(hidden_sizes),
-            activation_class=activation,
-        )
+        super().__init__(message_dim, action_dim, hidden_sizes, activation)
         self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32).reshape(-1))
         self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32).reshape(-1))
 
@@ -55,7 +68,7 @@ class ContinuousHead(nn.Module):
         return self.low + unit * (self.high - self.low), preactivation
 
 
-class DiscreteHead(nn.Module):
+class DiscreteHead(_MLPHead):
     """One-hot actions from logits; Gumbel-softmax (straight-through) when exploring."""
 
     def __init__(
@@ -66,13 +79,7 @@ class DiscreteHead(nn.Module):
         activation: type[nn.Module] = nn.ReLU,
         temperature: float = 1.0,
     ) -> None:
-        super().__init__()
-        self.net = MLP(
-            in_features=message_dim,
-            out_features=n_actions,
-            num_cells=list(hidden_sizes),
-            activation_class=activation,
-        )
+        super().__init__(message_dim, n_actions, hidden_sizes, activation)
         self.temperature = temperature
 
     def forward(self, message: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -82,6 +89,14 @@ class DiscreteHead(nn.Module):
         else:
             action = F.gumbel_softmax(logits, tau=self.temperature, hard=True)
         return action, logits
+
+
+def per_agent_bounds(action_spec: Bounded) -> tuple[torch.Tensor, torch.Tensor]:
+    """One agent's ``(low, high)`` of a ``Bounded`` spec whose leading dims are batch/agents."""
+    low, high = action_spec.space.low, action_spec.space.high
+    while low.ndim > 1:
+        low, high = low[0], high[0]
+    return low, high
 
 
 class PolicyHead(TensorDictModule):
@@ -121,10 +136,7 @@ class PolicyHead(TensorDictModule):
             out_keys = [action_key, logits_key]
             is_discrete = True
         elif isinstance(action_spec, Bounded):
-            low = action_spec.space.low
-            high = action_spec.space.high
-            while low.ndim > 1:
-                low, high = low[0], high[0]
+            low, high = per_agent_bounds(action_spec)
             module = ContinuousHead(
                 in_features, action_spec.shape[-1], low, high, hidden_sizes, activation
             )
