@@ -47,6 +47,9 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "ippo": ("train_baseline.py", ["--algorithm", "ippo"]),
     # A probe of the baseline, not a paper ablation: IPPO with normalised advantages.
     "ippo-norm-adv": ("train_baseline.py", ["--algorithm", "ippo", "--normalize-advantage"]),
+    # CDC's heat-kernel attention as the communication layer of IPPO's policy (a reuse of the
+    # module, not a paper baseline); its grid: --algorithms ippo ippo-heat-kernel --frames 500000.
+    "ippo-heat-kernel": ("train_baseline.py", ["--algorithm", "ippo_heat_kernel"]),
     "cdc-softmax": ("train_cdc.py", ["--weighting", "softmax"]),
     "cdc-mean": ("train_cdc.py", ["--weighting", "mean"]),
     "cdc-knn": ("train_cdc.py", ["--weighting", "knn"]),
@@ -339,7 +342,7 @@ def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None
     return shorter.name
 
 
-def parse_args() -> argparse.Namespace:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -388,7 +391,7 @@ def parse_args() -> argparse.Namespace:
     )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
-    return parser.parse_args()
+    return parser.parse_args(argv)
 
 
 def pending_runs(args: argparse.Namespace) -> list[tuple[str, str, int, int, int]]:

@@ -212,36 +212,23 @@ def test_ippo_heat_kernel_recipe_learns_a_step(continuous):
     assert recipe.updates_done == 1
 
 
-def test_ippo_heat_kernel_example(tmp_path):
+def test_ippo_heat_kernel_example_trains(capsys):
     script = load_script("examples/ippo_heat_kernel.py")
-    results = tmp_path / "ippo_heat_kernel.json"
-    argv = ["--frames", "300", "--seeds", "0", "--runs-dir", str(tmp_path / "runs")]
-    argv += ["--results", str(results), "--"]
-    flags = ["--num-envs", "10", "--steps-per-batch", "30", "--eval-every", "300"]
-    flags += ["--eval-episodes", "2", "--final-eval-episodes", "2", "--epochs", "1"]
-    flags += ["--minibatch-size", "100", "--logger", "none", "--no-progress-bar"]
-    payload = script.main([*argv, *flags])
-    assert set(payload["summary"]) == {"ippo", "ippo_heat_kernel"}
-    assert payload["code_version"]["commit"]
-    for run in payload["runs"]:
-        assert run["frames"] >= 300 and run["command"].startswith("python examples/")
-        for stats in run["metrics"].values():
-            assert_finite([stats["mean"], stats["std"]])
-    assert results.with_suffix(".md").is_file() and results.with_suffix(".png").is_file()
-    # Finished runs are reused; a run dir trained with other flags is refused.
-    again = script.main([*argv, *flags])
-    assert again["runs"] == payload["runs"]
-    with pytest.raises(ValueError, match="other flags"):
-        script.main([*argv, *flags, "--lr", "1e-3"])
-    with pytest.raises(SystemExit) as raised:
-        script.main(["train", "--help"])
-    assert raised.value.code == 0
-    # The analysis tools read the heat kernel of the IPPO agent too.
-    heat_run = tmp_path / "runs" / "ippo_heat_kernel_formation_N4_s0"
-    rollout, loaded = rollout_run(heat_run, episodes=2, max_steps=3)
-    assert loaded.algorithm == "ippo_heat_kernel"
-    assert rollout.heat_kernel.shape == (2, 3, 4, 4)
-    assert_finite(rollout.heat_kernel)
+    history = script.main(["--frames", "400", "--num-envs", "4"])
+    assert len(history) == 2 and all(row["frames"] == 200 for row in history)
+    assert_finite([value for row in history for value in (row["reward"], row["loss"])])
+    assert "mean team reward" in capsys.readouterr().out
+
+
+def test_ippo_heat_kernel_example_policy_communicates():
+    script = load_script("examples/ippo_heat_kernel.py")
+    env = make_env("formation", 3, 2, seed=0)
+    policy = script.heat_kernel_policy(env)
+    assert any(isinstance(m, HeatKernelAttention) for m in policy.modules())
+    with torch.no_grad():
+        batch = env.rollout(2, policy=policy)
+    assert batch["agents", "action"].shape == (2, 2, 3, 2)
+    assert ("agents", "pairwise_message") not in batch.keys(include_nested=True)
 
 
 def test_docs_reuse_example_runs():

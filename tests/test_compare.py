@@ -154,3 +154,57 @@ def test_extend_starts_from_the_longest_finished_shorter_run_of_any_budget(tmp_p
     found = compare._longest_shorter_run(tmp_path, "cdc", "line", 4, 0, 2_500_000)
     assert found == tmp_path / "cdc_line_N4_s0_f1500000"
     assert compare._longest_shorter_run(tmp_path, "cdc", "line", 4, 2, 2_500_000) is None
+
+
+def test_the_ippo_heat_kernel_grid_is_a_compare_variant(tmp_path):
+    compare = load_compare()
+    compare.RECORDS = tmp_path / "runs.jsonl"
+    args = compare.parse_args(
+        ["--algorithms", "ippo", "ippo-heat-kernel", "--scenarios", "formation"]
+        + ["--n-agents", "4", "--frames", "500000"]
+    )
+    pending = compare.pending_runs(args)
+    assert sorted(pending) == sorted(
+        (variant, "formation", 4, seed, 500_000)
+        for variant in ("ippo", "ippo-heat-kernel")
+        for seed in (0, 1, 2)
+    )
+
+
+def test_ippo_with_and_without_the_heat_kernel_trains_through_compare(tmp_path):
+    """What examples/ippo_heat_kernel.py's grid asserted, now that the grid is compare.py's."""
+    import math
+
+    import torch
+
+    from torchrl_cdc.analysis import rollout_run
+
+    compare = load_compare()
+    compare.RESULTS, compare.RECORDS = tmp_path / "results", tmp_path / "results" / "runs.jsonl"
+    runs_dir = tmp_path / "runs"
+    flags = ["--num-envs", "10", "--steps-per-batch", "30", "--eval-every", "300"]
+    flags += ["--eval-episodes", "2", "--final-eval-episodes", "2", "--epochs", "1"]
+    flags += ["--minibatch-size", "100", "--logger", "none"]
+    records = {
+        variant: compare.run_one(variant, "formation", 4, 0, 300, runs_dir, flags)
+        for variant in ("ippo", "ippo-heat-kernel")
+    }
+    assert {r["algorithm"] for r in records.values()} == {"ippo", "ippo_heat_kernel"}
+    for record in records.values():
+        assert record["code_version"]["commit"]
+        assert record["frames"] >= 300 and record["command"].startswith("python examples/")
+        for stats in record["metrics"].values():
+            assert math.isfinite(stats["mean"]) and math.isfinite(stats["std"])
+        saved = compare.RESULTS / "runs" / record["run"]
+        assert (saved / "eval.json").is_file() and (saved / "curves.csv").is_file()
+    # A finished run is reused, not trained again.
+    heat_run = runs_dir / records["ippo-heat-kernel"]["run"]
+    finished = (heat_run / "eval.json").stat().st_mtime_ns
+    again = compare.run_one("ippo-heat-kernel", "formation", 4, 0, 300, runs_dir, flags)
+    assert (heat_run / "eval.json").stat().st_mtime_ns == finished
+    assert {**again, "wall_seconds": 0} == {**records["ippo-heat-kernel"], "wall_seconds": 0}
+    # The analysis tools read the heat kernel of the IPPO agent too.
+    rollout, loaded = rollout_run(heat_run, episodes=2, max_steps=3)
+    assert loaded.algorithm == "ippo_heat_kernel"
+    assert rollout.heat_kernel.shape == (2, 3, 4, 4)
+    assert torch.isfinite(rollout.heat_kernel).all()
