@@ -120,7 +120,7 @@ def test_commands_name_the_start_commit_of_a_resumed_run_and_uncommitted_code(tm
     lines = write_records(tmp_path, [resumed, record("maddpg", 0, 0.0)])
     text = "\n".join(lines)
     assert "started at commit aaaaaaaaaa, finished at commit bbbbbbbbbb with uncommitted" in text
-    assert "(commit 0123456789; ran" in text
+    assert "(commit 0123456789)" in text
 
 
 def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_path):
@@ -132,3 +132,38 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0, 1])")
     assert "holds (provisional); cdc 0.99 ± 0.01, cdc-mean 0.50 ± 0.00." in rival
     assert "- line, N = 4: no CDC run yet." in lines
+
+
+def test_one_command_per_row_for_all_its_seeds_and_a_link_to_the_screen(tmp_path):
+    def reproduce(variant: str, seed: int, frames: int) -> str:
+        return (
+            f"python benchmarks/compare.py --algorithms {variant} --scenarios formation "
+            f"--n-agents 4 --seeds {seed} --frames {frames}"
+        )
+
+    cdc = [record("cdc", s, 0.5, reproduce=reproduce("cdc", s, 2_500_000)) for s in (2, 0, 1)]
+    screen = [
+        record(
+            "cdc-mean",
+            s,
+            0.3,
+            frames=1_500_000,
+            protocol_budget=False,
+            reproduce=reproduce("cdc-mean", s, 1_500_000),
+        )
+        for s in (0, 1)
+    ]
+    lines = write_records(tmp_path, [*cdc, *screen])
+    commands = [line for line in lines if "benchmarks/compare.py --algorithms" in line]
+    assert commands == [
+        "- cdc: `python benchmarks/compare.py --algorithms cdc --scenarios formation "
+        "--n-agents 4 --seeds 0 1 2` (commit 0123456789)",
+        "- cdc-mean (1,500,000 frames): `python benchmarks/compare.py --algorithms cdc-mean "
+        "--scenarios formation --n-agents 4 --seeds 0 1 --frames 1500000` (commit 0123456789)",
+    ]
+    assert "[screen.md](screen.md)" in "\n".join(lines)
+
+
+def test_the_committed_results_page_fits_200_lines():
+    page = ROOT / "benchmarks" / "results" / "README.md"
+    assert len(page.read_text().splitlines()) <= 200
