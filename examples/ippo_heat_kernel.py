@@ -26,6 +26,7 @@ from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss
 
 from torchrl_cdc.algorithms.base import broadcast_group_flags
+from torchrl_cdc.algorithms.ippo import IPPO_LOSS_KEYS
 from torchrl_cdc.envs import make_env
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import GraphBuilder, HeatKernelAttention
@@ -74,14 +75,7 @@ def ippo_loss(env: EnvBase, policy: ProbabilisticActor) -> IPPOLoss:
         out_keys=[AGENTS("state_value")],
     )
     loss = IPPOLoss(policy, critic)
-    loss.set_keys(
-        reward=AGENTS.reward,
-        action=AGENTS.action,
-        sample_log_prob=AGENTS("action_log_prob"),
-        value=AGENTS("state_value"),
-        done=AGENTS.done,
-        terminated=AGENTS.terminated,
-    )
+    loss.set_keys(**IPPO_LOSS_KEYS)
     loss.make_value_estimator(ValueEstimators.GAE, gamma=0.95, lmbda=0.9)
     return loss
 

@@ -33,6 +33,16 @@ from torchrl_cdc.algorithms.base import Recipe, broadcast_group_flags, ensure_fi
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules.policy_head import per_agent_bounds
 
+# Where TorchRL's IPPOLoss finds each entry of the agent group, for ``IPPOLoss.set_keys``.
+IPPO_LOSS_KEYS: dict[str, NestedKey] = {
+    "reward": AGENTS.reward,
+    "action": AGENTS.action,
+    "sample_log_prob": AGENTS("action_log_prob"),
+    "value": AGENTS("state_value"),
+    "done": AGENTS.done,
+    "terminated": AGENTS.terminated,
+}
+
 
 @dataclass
 class IPPOConfig:
@@ -130,14 +140,7 @@ class IPPORecipe(Recipe):
             entropy_coeff=config.entropy_coeff,
             normalize_advantage=config.normalize_advantage,
         )
-        loss_module.set_keys(
-            reward=AGENTS.reward,
-            action=AGENTS.action,
-            sample_log_prob=AGENTS("action_log_prob"),
-            value=AGENTS("state_value"),
-            done=AGENTS.done,
-            terminated=AGENTS.terminated,
-        )
+        loss_module.set_keys(**IPPO_LOSS_KEYS)
         loss_module.make_value_estimator(
             ValueEstimators.GAE, gamma=config.gamma, lmbda=config.lmbda
         )
