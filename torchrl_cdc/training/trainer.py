@@ -190,7 +190,7 @@ class Trainer:
         with (self.out_dir / "config.json").open("w") as handle:
             json.dump(self._full_config(), handle, indent=2, default=str)
 
-    def _make_collector(self, total_frames: int):
+    def _make_collector(self, total_frames: int) -> Collector | MultiSyncCollector:
         policy = self.recipe.collector_policy
         if self.config.collector == "multisync":
             workers = self.config.collector_workers
@@ -267,7 +267,9 @@ class Trainer:
 
         return tqdm(total=self.config.frames, initial=self.frames_done, unit="frames")
 
-    def _learn(self, batch: TensorDictBase, collector) -> dict[str, float]:
+    def _learn(
+        self, batch: TensorDictBase, collector: Collector | MultiSyncCollector
+    ) -> dict[str, float]:
         """One update of the recipe on a collected batch, and the collector's weights after it."""
         frames = batch.numel()
         try:
