@@ -47,6 +47,9 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "ippo": ("train_baseline.py", ["--algorithm", "ippo"]),
     # A probe of the baseline, not a paper ablation: IPPO with normalised advantages.
     "ippo-norm-adv": ("train_baseline.py", ["--algorithm", "ippo", "--normalize-advantage"]),
+    # CDC's heat-kernel attention as the communication layer of IPPO's policy (a reuse of the
+    # module, not a paper baseline); its grid: --algorithms ippo ippo-heat-kernel --frames 500000.
+    "ippo-heat-kernel": ("train_baseline.py", ["--algorithm", "ippo_heat_kernel"]),
     "cdc-softmax": ("train_cdc.py", ["--weighting", "softmax"]),
     "cdc-mean": ("train_cdc.py", ["--weighting", "mean"]),
     "cdc-knn": ("train_cdc.py", ["--weighting", "knn"]),
@@ -339,7 +342,7 @@ def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None
     return shorter.name
 
 
-def main() -> None:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -388,8 +391,11 @@ def main() -> None:
     )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
-    args = parser.parse_args()
-    extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    return parser.parse_args(argv)
+
+
+def pending_runs(args: argparse.Namespace) -> list[tuple[str, str, int, int, int]]:
+    """The grid's runs not yet recorded in ``runs.jsonl``, as (variant, scenario, N, seed, frames)."""
     done = recorded()
     pending = []
     for scenario in args.scenarios:
@@ -400,6 +406,13 @@ def main() -> None:
                     frames = args.frames or default_frames(scenario, n_agents)
                     if run_name(variant, scenario, n_agents, seed, frames) not in done:
                         pending.append((variant, scenario, n_agents, seed, frames))
+    return pending
+
+
+def main() -> None:
+    args = parse_args()
+    extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    pending = pending_runs(args)
     print(f"{len(pending)} pending runs")
     for variant, scenario, n_agents, seed, frames in pending:
         print(" ", run_name(variant, scenario, n_agents, seed, frames))

@@ -1,9 +1,17 @@
 """Turn ``benchmarks/results/runs.jsonl`` into ``benchmarks/results/README.md``.
 
 Tables are laid out like the paper's Table 1: one block per task and team size, one row per
-algorithm, each metric as mean ± std over seeds (of each run's 100-episode final evaluation).
-Learning curves (evaluation reward against frames, mean over seeds) go to
-``benchmarks/results/curves_<task>_N<n>.png``. Every row lists the commands that reproduce it.
+algorithm, each metric as mean ± std over seeds (of each run's 100-episode final evaluation),
+the paper's numbers above it and, under it, one ``compare.py`` command per row that reproduces
+the row (all its seeds) with the commits its runs were trained at. Learning curves (evaluation
+reward against frames, mean over seeds) go to ``benchmarks/results/curves_<task>_N<n>.png``.
+Each run's own command and code version stay in ``runs.jsonl``.
+
+About those code versions: runs finished before commit 78bc004 count a ``runs.jsonl`` that
+other runs had just appended to as uncommitted changes, so for them that flag says little.
+Runs finished before commit 9d10217 name as their finishing commit the checkout's HEAD when they
+ended, which can be later than the code they ran (results were committed while runs trained);
+the starting commit (the run's ``config.json``) is the code a fresh run loaded.
 
     python benchmarks/report.py
 """
@@ -12,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shlex
 import statistics
 from collections import defaultdict
 from pathlib import Path
@@ -23,7 +32,7 @@ RECORDS = RESULTS / "runs.jsonl"
 PAPER_CDC = {
     ("navigation", 3): "reward −39.16 ± 4.77, collisions 0.56 ± 0.19, distance 0.4 ± 1.66",
     ("formation", 4): "reward −4.22 ± 1.46, time 11.82 ± 5.49, success 0.99 ± 0.12",
-    ("line", 4): "success 0.98 (paper Table 1)",
+    ("line", 4): "success 0.98",
     ("formation", 10): "reward −7.51 ± 1.06, time 15.21 ± 9.23, success 0.99 ± 0.1",
     ("line", 10): "reward −7.96 ± 1.19, time 15.06 ± 12.02, success 0.91 ± 0.29",
     ("pack", 4): "reward 369.5 ± 463.92, distance 1.09 ± 0.1, targets caught 0.96 ± 0.93 "
@@ -184,6 +193,11 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def verdict(holds: bool, complete: bool) -> str:
+    word = "holds" if holds else "does not hold"
+    return word if complete else f"{word} (provisional)"
+
+
 def target_lines(records: list[dict]) -> list[str]:
     """Issue #7's targets, judged from the protocol-budget records alone.
 
@@ -191,12 +205,14 @@ def target_lines(records: list[dict]) -> list[str]:
     """
     runs = protocol_runs(records)
     lines = ["## Targets (protocol budget only)", ""]
+    lines += success_target_lines(runs)
+    lines += baseline_target_lines(runs)
+    lines += ablation_target_lines(runs)
+    return lines + [""]
 
-    def verdict(holds: bool, complete: bool) -> str:
-        word = "holds" if holds else "does not hold"
-        return word if complete else f"{word} (provisional)"
 
-    lines.append("- CDC success rate ≥ 0.95 with N = 4 and ≥ 0.9 with N = 10:")
+def success_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[str]:
+    lines = ["- CDC success rate ≥ 0.95 with N = 4 and ≥ 0.9 with N = 10:"]
     for (task, n_agents), threshold in sorted(SUCCESS_TARGETS.items()):
         cdc = runs.get((task, n_agents, "cdc"), [])
         if not cdc:
@@ -208,7 +224,11 @@ def target_lines(records: list[dict]) -> list[str]:
             f"  - {task}, N = {n_agents}: {verdict(mean >= threshold, complete)}; "
             f"success {describe(cdc, 'success')} against {threshold}."
         )
-    lines.append("- CDC ahead of MADDPG and IPPO on each task's primary metric:")
+    return lines
+
+
+def baseline_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[str]:
+    lines = ["- CDC ahead of MADDPG and IPPO on each task's primary metric:"]
     for task, n_agents in sorted({(t, n) for t, n, _ in runs}):
         metric = PRIMARY_METRIC[task]
         cdc = runs.get((task, n_agents, "cdc"), [])
@@ -234,10 +254,14 @@ def target_lines(records: list[dict]) -> list[str]:
             f"  - {task}, N = {n_agents} ({metric}): {verdict(holds, complete)}; "
             f"cdc {describe(cdc, metric)}; {against}.{secondary}"
         )
-    lines.append(
+    return lines
+
+
+def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[str]:
+    lines = [
         "- The heat kernel ahead of every ablation on Formation, N = 4 (success, on the seeds "
         "both have run):"
-    )
+    ]
     for name in ABLATIONS:
         cdc, ablation, seeds = on_shared_seeds(
             runs.get(("formation", 4, "cdc"), []), runs.get(("formation", 4, name), [])
@@ -254,7 +278,7 @@ def target_lines(records: list[dict]) -> list[str]:
             f"{name} {mean_std(metric_values(ablation, 'success'))} "
             f"(reward {mean_std(metric_values(ablation, 'reward'))})."
         )
-    return lines + [""]
+    return lines
 
 
 MAIN_VARIANTS = ("cdc", "maddpg", "ippo", "ippo-norm-adv")
@@ -328,63 +352,105 @@ def plot_curves(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> 
     return name
 
 
+INTRODUCTION = [
+    "# Benchmark results",
+    "",
+    "Generated by `python benchmarks/report.py` from `runs.jsonl`, which `benchmarks/compare.py`",
+    "writes: one record per run with its exact command, commits and metrics. Each cell is mean ±",
+    "std over seeds of the final 100-episode greedy evaluation of each run's best checkpoint (by",
+    "evaluation reward, as in the paper); a row with one seed shows its mean only. The protocol's",
+    "budget is 2.5M frames for the basic team sizes and 1.5M for the scalable ones; a row at",
+    "another budget names it. Under each table, one command per row reproduces the row, with the",
+    "commits its runs were trained at. The learning-efficiency screen (one change at a time from",
+    "CDC's defaults, all its rows and candidates) is in [screen.md](screen.md).",
+    "",
+]
+
+
+def row_command(runs: list[dict]) -> str:
+    """One ``compare.py`` command for all the row's seeds (the seeds' commands joined by
+    ``--seeds``); runs whose commands differ in more than the seed keep their own."""
+    by_rest: dict[tuple[str, ...], list[int]] = defaultdict(list)
+    where: dict[tuple[str, ...], int] = {}
+    for run in sorted(runs, key=lambda r: r["seed"]):
+        tokens = shlex.split(reproduce_command(run))
+        if "--seeds" not in tokens:
+            by_rest[tuple(tokens)].append(run["seed"])
+            continue
+        at = tokens.index("--seeds")
+        rest = tuple(tokens[:at] + tokens[at + 2 :])
+        if run.get("protocol_budget", True) and "--frames" in rest:
+            # The protocol's budget is compare.py's default: the flag says nothing more.
+            frames_at = rest.index("--frames")
+            rest = rest[:frames_at] + rest[frames_at + 2 :]
+        by_rest[rest].append(run["seed"])
+        where[rest] = at
+    commands = []
+    for rest, seeds in by_rest.items():
+        if rest not in where:
+            commands.append(shlex.join(rest))
+            continue
+        at = where[rest]
+        commands.append(shlex.join([*rest[:at], "--seeds", *map(str, seeds), *rest[at:]]))
+    return "`; `".join(commands)
+
+
+def row_provenance(runs: list[dict]) -> str:
+    """The distinct commits (see :func:`provenance`) of the row's runs."""
+    return "; ".join(
+        dict.fromkeys(provenance(run) for run in sorted(runs, key=lambda r: r["seed"]))
+    )
+
+
+def paper_line(task: str, n_agents: int) -> list[str]:
+    parts = []
+    if (task, n_agents) in PAPER_CDC:
+        parts.append(f"CDC {PAPER_CDC[(task, n_agents)]}")
+    if (task, n_agents) in PAPER_MADDPG:
+        parts.append(f"MADDPG {PAPER_MADDPG[(task, n_agents)]}")
+    return [f"Paper (Table 1): {'; '.join(parts)}.", ""] if parts else []
+
+
+def task_section(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> list[str]:
+    """The task's table, the paper's numbers, the learning curves and each row's command."""
+    metrics = METRICS[task]
+    lines = [f"## {task.capitalize()} Control, N = {n_agents}", ""]
+    lines += paper_line(task, n_agents)
+    lines += [
+        "| algorithm | seeds | frames | " + " | ".join(metrics) + " |",
+        "|---|---|---|" + "---|" * len(metrics),
+    ]
+    for variant, runs in sorted(by_variant.items()):
+        cells = [mean_std(metric_values(runs, m)) for m in metrics]
+        frames = sorted({run["frames"] for run in runs})
+        lines.append(
+            f"| {variant} | {len(runs)} | {', '.join(f'{f:,}' for f in frames)} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    plot = plot_curves(task, n_agents, by_variant)
+    if plot:
+        lines += ["", f"![learning curves]({plot})"]
+    lines.append("")
+    for variant, runs in sorted(by_variant.items()):
+        lines.append(f"- {variant}: `{row_command(runs)}` ({row_provenance(runs)})")
+    return lines + [""]
+
+
 def main() -> None:
     records = load_records()
     groups: dict[tuple[str, int], dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
     for record in records:
         groups[(record["scenario"], record["n_agents"])][row_label(record)].append(record)
-    lines = [
-        "# Benchmark results",
-        "",
-        "Generated by `python benchmarks/report.py` from `runs.jsonl` (written by",
-        "`benchmarks/compare.py`). Each cell is mean ± std over seeds of the final 100-episode",
-        "greedy evaluation of each run's best checkpoint (by evaluation reward, as in the paper);",
-        "a row with one seed shows its mean only. A budget other than the protocol's (2.5M frames",
-        "for the basic sizes, 1.5M for the scalable ones) is named in the row.",
-        "",
-        "Each run's commands name the commit it finished at (and the one it started at, if a",
-        "resume changed it). Runs finished before commit 78bc004 count a `runs.jsonl` that other",
-        "runs had just appended to as uncommitted changes, so for them that flag says little.",
-        "Runs finished before commit 9d10217 name as their finishing commit the checkout's HEAD",
-        "when they ended, which can be later than the code they ran (results were committed",
-        "while runs trained); the starting commit is the code a fresh run loaded.",
-        "",
-    ]
+    lines = list(INTRODUCTION)
     if records:
         lines += paper_budget_lines(records)
         lines += target_lines(records)
     for (task, n_agents), by_variant in sorted(groups.items()):
-        metrics = METRICS[task]
-        lines += [f"## {task.capitalize()} Control, N = {n_agents}", ""]
-        if (task, n_agents) in PAPER_CDC:
-            lines += [f"Paper, CDC: {PAPER_CDC[(task, n_agents)]}.", ""]
-        if (task, n_agents) in PAPER_MADDPG:
-            lines += [f"Paper, MADDPG: {PAPER_MADDPG[(task, n_agents)]}.", ""]
-        lines += [
-            "| algorithm | seeds | frames | " + " | ".join(metrics) + " |",
-            "|---|---|---|" + "---|" * len(metrics),
-        ]
-        for variant, runs in sorted(by_variant.items()):
-            cells = [mean_std(metric_values(runs, m)) for m in metrics]
-            frames = sorted({run["frames"] for run in runs})
-            lines.append(
-                f"| {variant} | {len(runs)} | {', '.join(f'{f:,}' for f in frames)} | "
-                + " | ".join(cells)
-                + " |"
-            )
-        plot = plot_curves(task, n_agents, by_variant)
-        if plot:
-            lines += ["", f"![learning curves]({plot})"]
-        lines += ["", "<details><summary>Commands</summary>", ""]
-        for _variant, runs in sorted(by_variant.items()):
-            for run in sorted(runs, key=lambda r: r["seed"]):
-                lines.append(
-                    f"- `{reproduce_command(run)}` ({provenance(run)}; ran `{run['command']}`)"
-                )
-        lines += ["", "</details>", ""]
+        lines += task_section(task, n_agents, by_variant)
     if not groups:
         lines.append("No runs recorded yet.")
-    (RESULTS / "README.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / "README.md").write_text("\n".join(lines).rstrip("\n") + "\n")
     print(f"wrote {RESULTS / 'README.md'} from {len(records)} runs")
 
 
