@@ -160,7 +160,7 @@ def on_shared_seeds(first: list[dict], second: list[dict]) -> tuple[list, list, 
 def paper_budget_lines(records: list[dict]) -> list[str]:
     """Issue 19's targets from the protocol-budget records (provisional below 3 seeds)."""
     runs = protocol_runs(records)
-    lines = ["## Targets at the paper's budget (issue 19)", ""]
+    lines = ["## Reproduction targets (the paper's 2.5M frames, 3 seeds)", ""]
     for (task, n_agents), (mean_target, seed_floor) in PAPER_BUDGET_TARGETS.items():
         cdc = runs.get((task, n_agents, "cdc"), [])
         if not cdc:
@@ -204,7 +204,7 @@ def target_lines(records: list[dict]) -> list[str]:
     A verdict over fewer than the protocol's seeds is marked provisional.
     """
     runs = protocol_runs(records)
-    lines = ["## Targets (protocol budget only)", ""]
+    lines = ["## Earlier targets (every task and size, at its protocol budget)", ""]
     lines += success_target_lines(runs)
     lines += baseline_target_lines(runs)
     lines += ablation_target_lines(runs)
@@ -362,7 +362,12 @@ INTRODUCTION = [
     "budget is 2.5M frames for the basic team sizes and 1.5M for the scalable ones; a row at",
     "another budget names it. Under each table, one command per row reproduces the row, with the",
     "commits its runs were trained at. The learning-efficiency screen (one change at a time from",
-    "CDC's defaults, all its rows and candidates) is in [screen.md](screen.md).",
+    "CDC's defaults, all its rows and candidates) is in [screen.md](screen.md); why trained",
+    "Formation and Line runs miss success (the targets' shape or the spacing on it) in",
+    "[shortfall.md](shortfall.md); team-size transfer in",
+    "[team_size_transfer.md](team_size_transfer.md). Columns: `time` is the first step at which",
+    "every agent is within 0.05 of its target (50, the horizon, when it never is); `success` the",
+    "share of episodes that got there.",
     "",
 ]
 

@@ -131,7 +131,8 @@ def markdown(rows: list[dict]) -> str:
         f"Written by `python benchmarks/screen.py`. Greedy evaluation reward (mean over seeds, "
         f"then each seed) at 1M and 1.5M frames and the first evaluation above "
         f"{PLATEAU_THRESHOLD['formation']} (plateau escape). Seeds {list(SCREEN_SEEDS)}; each "
-        "row changes one thing from the defaults (`cdc`).",
+        "row but `cdc-paper-shapes` changes one thing from the defaults (`cdc`). Why the "
+        "failing runs miss success (shape or spacing): [shortfall.md](shortfall.md).",
         "",
     ]
     for scenario in SCENARIOS:
@@ -151,14 +152,25 @@ def markdown(rows: list[dict]) -> str:
                 f"{_fmt_values(row['reward_at_1500000'])} | {_fmt_frames(row['escape_frames'])} |"
             )
         lines.append("")
-    missing = [
-        f"`{variant}` on {scenario}"
+    not_run = {
+        scenario: [
+            f"`{variant}`"
+            for variant in CANDIDATES
+            if not any(r["scenario"] == scenario and r["variant"] == variant for r in rows)
+        ]
         for scenario in SCENARIOS
-        for variant in CANDIDATES
-        if not any(r["scenario"] == scenario and r["variant"] == variant for r in rows)
+    }
+    for scenario, variants in not_run.items():
+        if variants:
+            lines += [f"Not run yet on {scenario}: " + ", ".join(variants) + ".", ""]
+    lines += [
+        "Groups: the candidates (a)-(g) of the screen's issue: (a) phi_s, (b) the critic, (c) "
+        "the stable-time grid, (d) update interleaving, (e) optimisation and exploration, (f) "
+        "episode termination, (g) action space; `ablation` rows replace the heat kernel; "
+        "`a+b` (`cdc-paper-shapes`, the earlier defaults) changes all three network shapes at "
+        "once.",
+        "",
     ]
-    if missing:
-        lines += ["Not run yet: " + ", ".join(missing) + ".", ""]
     return "\n".join(lines)
 
 

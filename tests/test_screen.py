@@ -47,4 +47,7 @@ def test_screen_rows_read_rewards_and_escape_per_seed(tmp_path):
     assert row["escape_frames"] == [1_000_000, None]
     table = screen.markdown(rows)
     assert "-14.50 (-10.0, -19.0)" in table and "1.0M, never" in table
-    assert "`cdc-discrete` on formation" in table  # listed as not run
+    (not_run,) = [
+        line for line in table.splitlines() if line.startswith("Not run yet on formation")
+    ]
+    assert "`cdc-discrete`" in not_run  # listed as not run
