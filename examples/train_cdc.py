@@ -1,6 +1,7 @@
 """Train CDC on a swarm task: ``python examples/train_cdc.py --scenario formation --n-agents 4``.
 
-Every hyperparameter is a flag (``--help`` lists them with the paper's defaults). Outputs go to
+Every hyperparameter is a flag (``--help`` lists them with their defaults: the paper's values
+except the departures the README's "Training" section lists). Outputs go to
 ``--out DIR``: config.json, curves.csv, checkpoints/, eval.json and learning_curve.png.
 ``--resume DIR`` continues a killed run.
 """

@@ -1,7 +1,8 @@
 """Command-line front end shared by ``examples/train_cdc.py`` and the baselines.
 
 Every field of :class:`TrainConfig` and of the algorithm's config dataclass (including its
-nested ``schedule``) becomes a ``--flag`` whose default is the paper's value.
+nested ``schedule``) becomes a ``--flag`` with the config's default: the paper's value, except
+where the README's "Training" section lists a departure (e.g. ``--strength-hidden-sizes``).
 """
 
 from __future__ import annotations
