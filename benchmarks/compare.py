@@ -303,6 +303,14 @@ def _relative(argument: str) -> str:
     return argument
 
 
+def _finished_frames(run_dir: Path) -> int | None:
+    """The frames of a finished run that can be continued (``eval.json`` and ``last.pt``)."""
+    report = run_dir / "eval.json"
+    if not report.is_file() or not (run_dir / "checkpoints" / "last.pt").is_file():
+        return None
+    return json.loads(report.read_text())["frames"]
+
+
 def _longest_shorter_run(
     runs_dir: Path, variant: str, scenario: str, n_agents: int, seed: int, frames: int
 ) -> Path | None:
@@ -312,15 +320,9 @@ def _longest_shorter_run(
     screen run), so that a screened candidate continues to the full budget.
     """
     base = run_name(variant, scenario, n_agents, seed)
-    candidates = [runs_dir / base, *runs_dir.glob(f"{base}_f*")]
-    finished = {}
-    for candidate in candidates:
-        report = candidate / "eval.json"
-        if report.is_file() and (candidate / "checkpoints" / "last.pt").is_file():
-            done = json.loads(report.read_text())["frames"]
-            if done < frames:
-                finished[candidate] = done
-    return max(finished, key=finished.get) if finished else None
+    done = {run: _finished_frames(run) for run in [runs_dir / base, *runs_dir.glob(f"{base}_f*")]}
+    shorter = {run: n for run, n in done.items() if n is not None and n < frames}
+    return max(shorter, key=shorter.get) if shorter else None
 
 
 def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None:
@@ -330,11 +332,8 @@ def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None
     rate schedule), so continuing a finished run is the same experiment as a longer one, at the
     cost of only the extra frames. The shorter run is left untouched.
     """
-    report_path = shorter / "eval.json"
-    if not report_path.is_file() or not (shorter / "checkpoints" / "last.pt").is_file():
-        return None
-    done = json.loads(report_path.read_text())["frames"]
-    if done >= frames:
+    done = _finished_frames(shorter)
+    if done is None or done >= frames:
         return None
     shutil.copytree(shorter, out)
     (out / "eval.json").unlink()
