@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from torchrl_cdc.analysis.rollout import CommunicationRollout
-from torchrl_cdc.envs.formation import SUCCESS_DISTANCE, FormationScenario
+from torchrl_cdc.envs.formation import SUCCESS_DISTANCE, TARGET_RADIUS
 from torchrl_cdc.keys import AGENTS
 
 SHAPED_TASKS = ("formation", "line")
@@ -35,7 +35,7 @@ def shape_distance(scenario: str, agents: Tensor, landmarks: Tensor) -> Tensor:
     """
     if scenario == "formation":
         radius = torch.linalg.vector_norm(agents - landmarks[:, :1], dim=-1)
-        return (radius - FormationScenario.target_radius).abs()
+        return (radius - TARGET_RADIUS).abs()
     if scenario == "line":
         start, end = landmarks[:, :1], landmarks[:, 1:2]
         direction = end - start

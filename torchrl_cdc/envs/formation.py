@@ -33,6 +33,8 @@ from torchrl_cdc.envs.base import SwarmScenario
 
 SUCCESS_DISTANCE = 0.05
 DISTANCE_CLIP = 2.0
+TARGET_RADIUS = 0.5  # of the polygon of targets
+LANDMARK_HALF_WIDTH = 0.5  # the landmark spawns in [-0.5, 0.5]^2
 
 
 def assignment_outcome(positions: torch.Tensor, targets: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -55,8 +57,8 @@ class TargetMatchingScenario(SwarmScenario):
     """Formation and Line Control: agents matched to targets set by landmarks.
 
     Both score a step with :func:`assignment_outcome`, last 50 steps and take the kwargs
-    ``collisions`` and ``terminate_on_success``. Subclasses set :attr:`n_landmarks` and
-    allocate their per-environment buffers in :meth:`build_buffers`.
+    ``collisions`` and ``terminate_on_success``. Subclasses with more than one landmark set
+    :attr:`n_landmarks`, and allocate their per-environment buffers in :meth:`build_buffers`.
     """
 
     horizon: ClassVar[int] = 50
@@ -64,7 +66,7 @@ class TargetMatchingScenario(SwarmScenario):
         "collisions": True,
         "terminate_on_success": False,
     }
-    n_landmarks: ClassVar[int]
+    n_landmarks: ClassVar[int] = 1
 
     def build_entities(self, world: World) -> None:
         self.add_agents(world, self.config["collisions"])
@@ -79,11 +81,8 @@ class FormationScenario(TargetMatchingScenario):
     """Formation Control: form a regular ``N``-gon of radius 0.5 around the landmark."""
 
     name: ClassVar[str] = "formation"
-    n_landmarks: ClassVar[int] = 1
     agent_radius: ClassVar[float] = 0.05
     landmark_radius: ClassVar[float] = 0.03
-    landmark_half_width: ClassVar[float] = 0.5
-    target_radius: ClassVar[float] = 0.5
 
     def build_buffers(self, world: World) -> None:
         self.landmark_pos = torch.zeros(world.batch_dim, world.dim_p, device=world.device)
@@ -93,7 +92,7 @@ class FormationScenario(TargetMatchingScenario):
 
     def reset_entities(self, env_index: int | None) -> None:
         self.scatter_agents(env_index)
-        landmark = self.uniform(env_index, 1, self.landmark_half_width)
+        landmark = self.uniform(env_index, 1, LANDMARK_HALF_WIDTH)
         self.place(self.world.landmarks, landmark, env_index)
         self.store(self.landmark_pos, landmark[:, 0], env_index)
 
@@ -103,7 +102,7 @@ class FormationScenario(TargetMatchingScenario):
         relative = positions - centre
         angles = torch.atan2(relative[..., 1], relative[..., 0]) % (2 * math.pi)
         vertex = angles.min(-1, keepdim=True).values + self._vertex_angles
-        return centre + self.target_radius * torch.stack((vertex.cos(), vertex.sin()), dim=-1)
+        return centre + TARGET_RADIUS * torch.stack((vertex.cos(), vertex.sin()), dim=-1)
 
     def compute_step_state(self) -> dict[str, Any]:
         positions = self.agent_positions()

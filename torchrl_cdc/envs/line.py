@@ -30,6 +30,7 @@ from torchrl_cdc.envs.base import ARENA_HALF_WIDTH
 from torchrl_cdc.envs.formation import TargetMatchingScenario, assignment_outcome
 
 LINE_LENGTH = 1.25
+START_HALF_WIDTH = 0.25  # the segment's first end spawns in [-0.25, 0.25]^2
 TURN_STEP = math.radians(5)
 TURN_CANDIDATES = 72  # a full turn in 5 degree steps
 
@@ -41,7 +42,6 @@ class LineScenario(TargetMatchingScenario):
     n_landmarks: ClassVar[int] = 2
     agent_radius: ClassVar[float] = 0.03
     landmark_radius: ClassVar[float] = 0.02
-    start_half_width: ClassVar[float] = 0.25
 
     def build_buffers(self, world: World) -> None:
         self.landmark_pos = torch.zeros(world.batch_dim, 2, world.dim_p, device=world.device)
@@ -52,7 +52,7 @@ class LineScenario(TargetMatchingScenario):
     def reset_entities(self, env_index: int | None) -> None:
         device = self.world.device
         self.scatter_agents(env_index)
-        start = self.uniform(env_index, 1, self.start_half_width)[:, 0]  # [b, 2]
+        start = self.uniform(env_index, 1, START_HALF_WIDTH)[:, 0]  # [b, 2]
         first_turn = 2 * math.pi * torch.rand(start.shape[0], 1, device=device)
         turns = first_turn + TURN_STEP * torch.arange(TURN_CANDIDATES, device=device)
         ends = start.unsqueeze(1) + LINE_LENGTH * torch.stack((turns.cos(), turns.sin()), dim=-1)
