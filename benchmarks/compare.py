@@ -31,7 +31,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
@@ -216,6 +216,7 @@ def train_run(
         "--no-progress-bar",
         *extra,
     ]
+    _check_same_flags(out, command)
     if (out / "config.json").exists() and not (out / "eval.json").exists():
         command = [sys.executable, str(ROOT / "examples" / script), "--resume", _relative(str(out))]
         command += ["--frames", str(frames), "--no-progress-bar"]
@@ -234,6 +235,39 @@ def train_run(
         "extended_from": extended_from,
         "wall_seconds": round(time.time() - start, 1),
     }
+
+
+def _run_flags(command: Sequence[str]) -> list[str]:
+    """A training command as its script's name and flags, less the two that a continued run
+    changes (``--frames`` and ``--out``) and the progress bar."""
+    script, *argv = command
+    flags = [Path(script).name]
+    tokens = iter(argv)
+    for token in tokens:
+        if token in ("--frames", "--out"):
+            next(tokens, None)
+        elif token != "--no-progress-bar":
+            flags.append(token)
+    return flags
+
+
+def _check_same_flags(out: Path, command: Sequence[str]) -> None:
+    """Refuse to reuse or resume a run that was started with other flags.
+
+    A run's name says its variant, task, size, seed and budget, not the flags given after
+    ``--``: without this check ``compare.py … -- --lr-actor 3e-4`` would silently take a run
+    trained without them (or resume it with them) as its own.
+    """
+    config = out / "config.json"
+    if not config.is_file():
+        return
+    started = shlex.split(json.loads(config.read_text()).get("command", ""))
+    if started and _run_flags(started) != _run_flags(command[1:]):
+        raise SystemExit(
+            f"{out} was started as {shlex.join(_run_flags(started))!r}, not "
+            f"{shlex.join(_run_flags(command[1:]))!r}: pass another --runs-dir, or move that run "
+            "away to train it again"
+        )
 
 
 def _die_with_parent() -> None:

@@ -208,3 +208,23 @@ def test_ippo_with_and_without_the_heat_kernel_trains_through_compare(tmp_path):
     assert loaded.algorithm == "ippo_heat_kernel"
     assert rollout.heat_kernel.shape == (2, 3, 4, 4)
     assert torch.isfinite(rollout.heat_kernel).all()
+
+
+def test_a_run_started_with_other_flags_is_neither_reused_nor_resumed(tmp_path):
+    import pytest
+
+    compare = load_compare()
+    out = tmp_path / "cdc_formation_N4_s0"
+    out.mkdir()
+    started = "train_cdc.py --scenario formation --seed 0 --frames 1500000 --no-progress-bar"
+    started += " --lr-actor 0.001 --out runs/compare/cdc_formation_N4_s0_f1500000"
+    (out / "config.json").write_text(json.dumps({"command": started}))
+    python, script = "python", str(ROOT / "examples" / "train_cdc.py")
+    same = [python, script, "--scenario", "formation", "--seed", "0", "--frames", "2500000"]
+    same += ["--no-progress-bar", "--lr-actor", "0.001"]
+    compare._check_same_flags(out, same)  # another budget and --out: a continuation
+    with pytest.raises(SystemExit, match="--lr-actor 0.0003"):
+        compare._check_same_flags(out, [*same[:-1], "0.0003"])
+    with pytest.raises(SystemExit, match="another --runs-dir"):
+        compare._check_same_flags(out, same[:-2])
+    compare._check_same_flags(tmp_path / "new_run", same[:-2])  # nothing started there yet
