@@ -9,6 +9,7 @@ Built on the training layer (it loads run directories), so it sits beside
 * :mod:`.communication`: everything of paper Section 4.4 for one run, written to a folder.
 * :mod:`.transfer`: a policy trained with one team size evaluated with others (paper Appendix A).
 * :mod:`.shortfall`: whether Formation/Line agents miss their targets by shape or by spacing.
+* :mod:`.critic_fit`: how fast each shape of the recurrent critic fits a fixed behaviour's value.
 """
 
 from torchrl_cdc.analysis.centrality import (

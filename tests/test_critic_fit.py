@@ -1,0 +1,43 @@
+"""torchrl_cdc.analysis.critic_fit: value labels, the dataset, and the fitting loop."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_cdc.analysis.critic_fit import (
+    CRITIC_SHAPES,
+    ValueDataset,
+    collect_values,
+    compare_critic_shapes,
+    returns_to_go,
+)
+from torchrl_cdc.envs import make_env
+
+
+def test_returns_to_go_discount_the_rewards_after_each_step():
+    reward = torch.tensor([[1.0, 0.0, 2.0], [0.0, -1.0, 0.0]])
+    expected = torch.tensor([[1.0 + 0.5**2 * 2.0, 0.5 * 2.0, 2.0], [-0.5, -1.0, 0.0]])
+    torch.testing.assert_close(returns_to_go(reward, gamma=0.5), expected)
+
+
+def test_collected_values_keep_the_first_steps_with_the_whole_lookahead():
+    env = make_env("formation", 3, 4, seed=0, max_steps=6)
+    data = collect_values(env, None, steps=6, gamma=0.9, keep=2)
+    assert data.observation.shape == (4 * 2, 3, 6) and data.action.shape == (4 * 2, 3, 2)
+    assert data.value.shape == (4 * 2,)
+    assert (data.value < 0).all()  # Formation's reward is minus a distance
+    with pytest.raises(ValueError, match="keep"):
+        collect_values(env, None, steps=6, gamma=0.9, keep=7)
+
+
+def test_every_shape_learns_a_value_that_is_a_sum_over_agents():
+    torch.manual_seed(0)
+    observation, action = torch.randn(3000, 3, 4), torch.randn(3000, 3, 2)
+    value = observation[..., 0].sum(-1) - action[..., 1].abs().sum(-1)
+    train, test = ValueDataset(observation, action, value).split(held_out=0.2)
+    assert len(train.value) == 2400 and len(test.value) == 600
+    errors = compare_critic_shapes(train, test, steps=300, report_at=[1, 300], seeds=[0])
+    assert set(errors) == set(CRITIC_SHAPES)
+    for shape, per_step in errors.items():
+        assert per_step[300][0] < 0.5 * per_step[1][0], shape
