@@ -70,14 +70,16 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-deep-phis": ("train_cdc.py", ["--strength-hidden-sizes", "64,64"]),
     "cdc-raw-critic-input": ("train_cdc.py", ["--no-critic-encoder"]),
     "cdc-tanh-q-head": ("train_cdc.py", ["--critic-head-sizes", "64"]),
+    # The defaults before issue 19's shapes and schedule: what the archived v3 records ran.
     "cdc-paper-shapes": (
         "train_cdc.py",
-        ["--strength-hidden-sizes", "64,64", "--no-critic-encoder", "--critic-head-sizes", "64"],
+        ["--strength-hidden-sizes", "64,64", "--no-critic-encoder", "--critic-head-sizes", "64"]
+        + ["--steps-per-batch", "10"],
     ),
     **{
         f"cdc-time-step{step}": ("train_cdc.py", ["--time-step", str(step)]) for step in (0.01, 0.2)
     },
-    "cdc-update-per-100-frames": ("train_cdc.py", ["--steps-per-batch", "1"]),
+    "cdc-10-updates-per-1000-frames": ("train_cdc.py", ["--steps-per-batch", "10"]),
     "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),
     "cdc-sigma-anneal0.1": ("train_cdc.py", ["--sigma-end", "0.1"]),
@@ -87,6 +89,15 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     ),
     "cdc-discrete": ("train_cdc.py", ["--actions", "discrete"]),
 }
+# Screen rows measured with 10 updates per 1,000 frames, the schedule before the current
+# default: their records are archived (results/archive/runs_v4_*), and these names rerun them.
+EARLIER_SCHEDULE = ("cdc-mean", "cdc-time-step0.2", "cdc-sigma-anneal0.1")
+VARIANTS.update(
+    {
+        f"{name}-10-per-1000": (VARIANTS[name][0], [*VARIANTS[name][1], "--steps-per-batch", "10"])
+        for name in EARLIER_SCHEDULE
+    }
+)
 BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
 SCALABLE_SIZE = {"navigation": 10, "formation": 10, "line": 10, "pack": 8}
 

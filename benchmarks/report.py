@@ -162,7 +162,7 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
     runs = protocol_runs(records)
     lines = ["## Reproduction targets (the paper's 2.5M frames, 3 seeds)", ""]
     for (task, n_agents), (mean_target, seed_floor) in PAPER_BUDGET_TARGETS.items():
-        cdc = runs.get((task, n_agents, "cdc"), [])
+        cdc = sorted(runs.get((task, n_agents, "cdc"), []), key=lambda record: record["seed"])
         if not cdc:
             lines.append(f"- {task}, N = {n_agents}: no CDC run yet.")
             continue

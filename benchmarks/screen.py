@@ -32,16 +32,35 @@ from plateau_escape import escape_frame  # noqa: E402
 from torchrl_cdc.training.loggers import read_curves  # noqa: E402
 
 CANDIDATES: dict[str, tuple[str, str]] = {
-    "cdc": ("defaults", "one linear phi_s; critic with Linear+ReLU encoder and linear Q head"),
+    "cdc": (
+        "defaults",
+        "one linear phi_s; critic with Linear+ReLU encoder and linear Q head; one update after "
+        "every 100 frames",
+    ),
     "cdc-mean": ("ablation", "global average instead of the heat kernel (Eq. 6's H)"),
     "cdc-deep-phis": ("a", "phi_s with two hidden layers of 64 (the paper's text)"),
     "cdc-raw-critic-input": ("b", "critic without the input encoder"),
     "cdc-tanh-q-head": ("b", "critic's Q head a 64-unit Tanh MLP"),
-    "cdc-paper-shapes": ("a+b", "all three of the paper's shapes (the earlier defaults)"),
+    "cdc-paper-shapes": (
+        "a+b+d",
+        "all three of the paper's shapes and 10 updates per 1,000 frames (the first defaults)",
+    ),
     "cdc-time-step0.01": ("c", "stable-time grid spaced 0.01"),
     "cdc-time-step0.2": ("c", "stable-time grid spaced 0.2"),
     "cdc-integer-times": ("c", "stable-time grid on integer times"),
-    "cdc-update-per-100-frames": ("d", "1 update after every 100 frames (not 10 per 1,000)"),
+    "cdc-10-updates-per-1000-frames": (
+        "d",
+        "10 updates after every 1,000 frames (the previous defaults; the rows below ending in "
+        "`-10-per-1000` are one change from it)",
+    ),
+    **{
+        f"{name}-10-per-1000": (group, f"{change}, with 10 updates per 1,000 frames")
+        for name, (group, change) in {
+            "cdc-mean": ("ablation", "global average instead of the heat kernel"),
+            "cdc-time-step0.2": ("c", "stable-time grid spaced 0.2"),
+            "cdc-sigma-anneal0.1": ("e", "noise 0.3 annealed to 0.1 over the first 1M frames"),
+        }.items()
+    },
     "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
     "cdc-no-grad-clip": ("e", "no gradient clip"),
     "cdc-no-action-penalty": ("e", "no action penalty"),
@@ -56,9 +75,13 @@ N_AGENTS = 4
 READ_AT = (1_000_000, 1_500_000)
 PLATEAU_THRESHOLD = {"formation": -12.0, "line": -12.0}
 # The records made before the shapes changed are, setting for setting, ``cdc-paper-shapes``
-# runs: the screen reads them instead of training that candidate again.
+# runs, and those made before the schedule changed ``cdc-10-updates-per-1000-frames`` runs
+# and its one-change rows: the screen reads them instead of training them again.
+SCHEDULE_ARCHIVE = RESULTS / "archive" / "runs_v4_ten_updates_per_1000_frames"
 ARCHIVED = {
     "cdc-paper-shapes": (RESULTS / "archive" / "runs_v3_deep_phis_raw_critic", "cdc"),
+    "cdc-10-updates-per-1000-frames": (SCHEDULE_ARCHIVE, "cdc"),
+    **{f"{name}-10-per-1000": (SCHEDULE_ARCHIVE, name) for name in compare.EARLIER_SCHEDULE},
 }
 
 
@@ -167,8 +190,8 @@ def markdown(rows: list[dict]) -> str:
         "Groups: the candidates (a)-(g) of the screen's issue: (a) phi_s, (b) the critic, (c) "
         "the stable-time grid, (d) update interleaving, (e) optimisation and exploration, (f) "
         "episode termination, (g) action space; `ablation` rows replace the heat kernel; "
-        "`a+b` (`cdc-paper-shapes`, the earlier defaults) changes all three network shapes at "
-        "once.",
+        "`a+b+d` (`cdc-paper-shapes`, the first defaults) changes all three network shapes and "
+        "the schedule at once.",
         "",
     ]
     return "\n".join(lines)

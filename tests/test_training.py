@@ -298,3 +298,21 @@ def test_one_loader_rebuilds_a_run_for_any_team_size_and_falls_back_to_last(tmp_
     assert load_run(out, env).checkpoint.name == "last.pt"
     with pytest.raises(FileNotFoundError, match="not a torchrl-cdc run directory"):
         make_run_env(tmp_path, 3, seed=0)
+
+
+@pytest.mark.parametrize(
+    ("algorithms", "argv", "steps_per_batch"),
+    [
+        (["cdc"], [], 1),  # CDC: one update after every 100 frames
+        (["cdc"], ["--steps-per-batch", "10"], 10),
+        (["maddpg", "ippo"], ["--algorithm", "maddpg"], 10),
+        (["maddpg", "ippo"], ["--algorithm", "ippo"], 60),
+    ],
+)
+def test_each_recipe_collects_with_its_own_default_schedule(
+    tmp_path, algorithms, argv, steps_per_batch
+):
+    args = cli.build_parser(algorithms, "test").parse_args([*argv, "--out", str(tmp_path / "r")])
+    trainer = cli._new_trainer(args, algorithms, "test")
+    assert trainer.config.steps_per_batch == steps_per_batch
+    assert trainer.config.frames_per_batch == 100 * steps_per_batch

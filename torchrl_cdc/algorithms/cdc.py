@@ -5,7 +5,8 @@ layer on ``c_uv`` (``strength_hidden_sizes=()``; the paper's text gives two hidd
 the critic encodes each ``(o_i, a_i)`` with ``Linear + ReLU`` before its LSTM and reads Q with
 one ``Linear`` (``critic_encoder``, ``critic_head_sizes``). The rest as the paper: two hidden
 layers of 64 units elsewhere, an LSTM critic with 64 units, Adam with learning rates 1e-4 (actor) and 1e-3 (critic), gamma = 0.95, tau = 0.01, a
-replay buffer of 1e6 transitions, batches of 1024 and one update per 100 new transitions, and
+replay buffer of 1e6 transitions, batches of 1024 and one update after every 100 new transitions
+(``train_defaults``: 100 environments x 1 step per collection), and
 heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADDPG's penalty of
 1e-3 on the squared pre-activations (see ``DeterministicActorCriticConfig.action_penalty``).
 """
@@ -82,6 +83,10 @@ class CDCRecipe(DeterministicActorCriticRecipe):
     """CDC for the ``"agents"`` group of a VMAS or PettingZoo env."""
 
     name = "cdc"
+    # One update after every 100 new frames (100 envs x 1 step), not 10 after every 1,000: the
+    # same number of updates, each on a buffer one collection step fresher. On Formation N = 4
+    # (2.5M frames) it lifted the seed that failed with 10 per 1,000 from success 0 to 0.85.
+    train_defaults = {"steps_per_batch": 1}
 
     def __init__(self, env: EnvBase, config: CDCConfig, device: torch.device | str = "cpu") -> None:
         config.validate()

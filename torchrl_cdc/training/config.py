@@ -18,8 +18,10 @@ COLLECTORS = ("single", "multisync")
 class TrainConfig:
     """What to train on, for how long, and where to write it.
 
-    ``num_envs * steps_per_batch`` frames are collected between learning phases; with the
-    default 100 environments x 10 steps, CDC makes 10 updates per batch (one per 100 frames).
+    ``num_envs * steps_per_batch`` frames are collected between learning phases; with 100
+    environments x 10 steps, an off-policy recipe makes 10 updates per batch (one per 100
+    frames). A recipe's ``train_defaults`` may set other defaults for its command line: CDC
+    collects 100 x 1 (one update after every 100 frames), IPPO 100 x 60.
     """
 
     scenario: str = "formation"
