@@ -53,14 +53,6 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "10 updates after every 1,000 frames (the previous defaults; the rows below ending in "
         "`-10-per-1000` are one change from it)",
     ),
-    **{
-        f"{name}-10-per-1000": (group, f"{change}, with 10 updates per 1,000 frames")
-        for name, (group, change) in {
-            "cdc-mean": ("ablation", "global average instead of the heat kernel"),
-            "cdc-time-step0.2": ("c", "stable-time grid spaced 0.2"),
-            "cdc-sigma-anneal0.1": ("e", "noise 0.3 annealed to 0.1 over the first 1M frames"),
-        }.items()
-    },
     "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
     "cdc-no-grad-clip": ("e", "no gradient clip"),
     "cdc-no-action-penalty": ("e", "no action penalty"),
@@ -68,6 +60,15 @@ CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc-terminate-on-success": ("f", "episodes end on success"),
     "cdc-discrete": ("g", "discrete actions (Gumbel-softmax)"),
 }
+CANDIDATES.update(
+    {
+        f"{name}-10-per-1000": (
+            CANDIDATES[name][0],
+            f"{CANDIDATES[name][1]}, with 10 updates per 1,000 frames",
+        )
+        for name in compare.EARLIER_SCHEDULE
+    }
+)
 SCREEN_FRAMES = 1_500_000
 SCREEN_SEEDS = (0, 1)
 SCENARIOS = ("formation", "line")

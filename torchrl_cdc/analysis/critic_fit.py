@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
+from torchrl.objectives.value.functional import reward2go
 
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules.critic import RecurrentQNetwork
@@ -50,12 +51,9 @@ class ValueDataset:
 
 def returns_to_go(reward: torch.Tensor, gamma: float) -> torch.Tensor:
     """``G_t = r_t + gamma G_{t+1}`` along the last dimension (time), zero after the end."""
-    returns = torch.zeros_like(reward)
-    running = torch.zeros_like(reward[..., 0])
-    for t in range(reward.shape[-1] - 1, -1, -1):
-        running = reward[..., t] + gamma * running
-        returns[..., t] = running
-    return returns
+    done = torch.zeros_like(reward, dtype=torch.bool)
+    done[..., -1] = True
+    return reward2go(reward.unsqueeze(-1), done.unsqueeze(-1), gamma, time_dim=-2).squeeze(-1)
 
 
 def collect_values(
