@@ -2,7 +2,9 @@
 
 Runs the real trainer (collector, replay buffer, one update of 1024 per 100 frames, soft
 target updates) for a short budget after a small warm-up, for each team size, several times,
-and writes the medians to ``benchmarks/results/train_throughput.json``.
+and writes the medians to ``benchmarks/results/train_throughput.json``. Both CDC and its
+in-run reference, MADDPG, collect as CDC's training does by default (``CDCRecipe.train_defaults``:
+100 envs x 1 step between updates) unless ``--steps-per-batch`` says otherwise.
 
     python benchmarks/train_throughput.py [--n-agents 4 10] [--frames 30000] [--repeats 3]
 """
@@ -28,16 +30,25 @@ from torchrl_cdc.algorithms import (  # noqa: E402
 )
 from torchrl_cdc.training import TrainConfig, Trainer  # noqa: E402
 
-TARGET_FPS_N4 = 2_500
+TARGET_FPS = {4: 2_500, 10: 1_000}
+NUM_ENVS = 100
 
 
 def measure(
-    n_agents: int, frames: int, device: str, scenario: str, weighting: str, algorithm: str = "cdc"
+    n_agents: int,
+    frames: int,
+    device: str,
+    scenario: str,
+    weighting: str,
+    steps_per_batch: int,
+    algorithm: str = "cdc",
 ) -> float:
     config = TrainConfig(
         scenario=scenario,
         n_agents=n_agents,
         frames=frames,
+        num_envs=NUM_ENVS,
+        steps_per_batch=steps_per_batch,
         eval_every=10 * frames,
         eval_episodes=2,
         final_eval_episodes=2,
@@ -71,18 +82,20 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--scenario", default="formation")
     parser.add_argument("--weighting", default="heat")
+    parser.add_argument(
+        "--steps-per-batch", type=int, default=CDCRecipe.train_defaults["steps_per_batch"]
+    )
     parser.add_argument("--output", default="train_throughput.json")
     args = parser.parse_args()
+    setting = (args.device, args.scenario, args.weighting, args.steps_per_batch)
     rows = {}
     for n_agents in args.n_agents:
         runs, reference = [], []
         # Interleaved so both see the same background load; MADDPG (same trainer and schedule,
         # no communication) is the in-run reference.
         for _ in range(args.repeats):
-            runs.append(measure(n_agents, args.frames, args.device, args.scenario, args.weighting))
-            reference.append(
-                measure(n_agents, args.frames, args.device, args.scenario, args.weighting, "maddpg")
-            )
+            runs.append(measure(n_agents, args.frames, *setting))
+            reference.append(measure(n_agents, args.frames, *setting, algorithm="maddpg"))
         median = statistics.median(runs)
         rows[f"N={n_agents}"] = {
             "n_agents": n_agents,
@@ -91,7 +104,8 @@ def main() -> None:
             "maddpg_reference_median_frames_per_second": statistics.median(reference),
             "ratio_cdc_to_maddpg": round(median / statistics.median(reference), 3),
             "paper_budget_minutes_at_median": round(2_500_000 / median / 60, 1),
-            "meets_target": median >= TARGET_FPS_N4 if n_agents == 4 else None,
+            "target_frames_per_second": TARGET_FPS.get(n_agents),
+            "meets_target": median >= TARGET_FPS[n_agents] if n_agents in TARGET_FPS else None,
         }
         print(
             f"N={n_agents:>2}: CDC median {median:8.1f} frames/s  runs {runs}; "
@@ -104,8 +118,10 @@ def main() -> None:
             "weighting": args.weighting,
             "frames_per_run": args.frames,
             "warmup_frames": 2_000,
-            "schedule": "batch 1024, one update per 100 frames, 100 envs x 10 steps per batch",
-            "target_frames_per_second_N4": TARGET_FPS_N4,
+            "schedule": (
+                f"batch 1024, one update per 100 frames, {NUM_ENVS} envs x "
+                f"{args.steps_per_batch} steps per collection"
+            ),
             "results": rows,
         },
     )

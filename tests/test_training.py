@@ -316,3 +316,36 @@ def test_each_recipe_collects_with_its_own_default_schedule(
     trainer = cli._new_trainer(args, algorithms, "test")
     assert trainer.config.steps_per_batch == steps_per_batch
     assert trainer.config.frames_per_batch == 100 * steps_per_batch
+
+
+@pytest.mark.parametrize(
+    ("recipe", "steps_per_batch", "expected"),
+    [("cdc", None, 1), ("cdc", 10, 10), ("maddpg", None, 10), ("ippo", None, 60)],
+)
+def test_python_api_takes_the_recipes_schedule_like_the_command_line(
+    tmp_path, recipe, steps_per_batch, expected
+):
+    from torchrl_cdc.algorithms import ALGORITHMS
+    from torchrl_cdc.training import TrainConfig, Trainer
+
+    spec = ALGORITHMS[recipe]
+    config = TrainConfig(n_agents=3, num_envs=4, steps_per_batch=steps_per_batch, logger="none")
+    algo = spec.config_cls()
+    trainer = Trainer(
+        config,
+        lambda env: spec.recipe_cls(env, algo),
+        tmp_path / "r",
+        algorithm=recipe,
+        algorithm_config=algo.to_dict(),
+    )
+    assert trainer.config.steps_per_batch == expected
+    assert config.steps_per_batch == steps_per_batch  # the caller's config is left as given
+    saved = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert saved["train"]["steps_per_batch"] == expected
+
+
+def test_steps_per_batch_must_be_positive_when_given():
+    from torchrl_cdc.training import TrainConfig
+
+    with pytest.raises(ValueError, match="steps_per_batch must be positive"):
+        TrainConfig(steps_per_batch=0).validate()

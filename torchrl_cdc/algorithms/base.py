@@ -69,6 +69,10 @@ class Recipe(abc.ABC):
 
     name: str = "recipe"
 
+    train_defaults: Mapping[str, Any] = {}
+    """The recipe's own values for the :class:`~torchrl_cdc.training.TrainConfig` fields a
+    config leaves at ``None`` (e.g. ``steps_per_batch``, how long each collection is)."""
+
     policy: TensorDictModuleBase
     """Greedy policy for evaluation (run it under ``ExplorationType.DETERMINISTIC``)."""
 

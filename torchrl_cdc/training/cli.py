@@ -211,8 +211,7 @@ def _new_trainer(
 ) -> Trainer:
     algorithm = getattr(args, "algorithm", None) or algorithms[0]
     spec = ALGORITHMS[algorithm]
-    values = dict(getattr(spec.recipe_cls, "train_defaults", {}))
-    values.update(PRESETS.get(args.preset, {}) if args.preset else {})
+    values = dict(PRESETS.get(args.preset, {}) if args.preset else {})
     values.update({k: v for k, v in vars(args).items() if v is not None})
     if args.actions is not None:
         values["continuous_actions"] = args.actions == "continuous"

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -12,16 +12,18 @@ if TYPE_CHECKING:
 
 LOGGERS = ("csv", "wandb", "tensorboard", "none")
 COLLECTORS = ("single", "multisync")
+DEFAULT_STEPS_PER_BATCH = 10
 
 
 @dataclass
 class TrainConfig:
     """What to train on, for how long, and where to write it.
 
-    ``num_envs * steps_per_batch`` frames are collected between learning phases; with 100
-    environments x 10 steps, an off-policy recipe makes 10 updates per batch (one per 100
-    frames). A recipe's ``train_defaults`` may set other defaults for its command line: CDC
-    collects 100 x 1 (one update after every 100 frames), IPPO 100 x 60.
+    ``num_envs * steps_per_batch`` frames are collected between learning phases; an off-policy
+    recipe makes one update per 100 of them. ``steps_per_batch=None`` (the default) takes the
+    recipe's ``train_defaults``, from Python as from the command line: CDC collects 100 x 1 (one
+    update after every 100 frames), IPPO 100 x 60, and a recipe without one
+    ``DEFAULT_STEPS_PER_BATCH`` (MADDPG: 10 updates after every 1,000 frames).
     """
 
     scenario: str = "formation"
@@ -29,7 +31,7 @@ class TrainConfig:
     frames: int = 2_500_000
     seed: int = 0
     num_envs: int = 100
-    steps_per_batch: int = 10
+    steps_per_batch: int | None = None
     continuous_actions: bool = True
     max_steps: int | None = None
     device: str = "cpu"
@@ -72,12 +74,25 @@ class TrainConfig:
 
     @property
     def frames_per_batch(self) -> int:
+        if self.steps_per_batch is None:
+            raise ValueError("steps_per_batch is None until with_recipe_defaults() resolves it")
         return self.num_envs * self.steps_per_batch
+
+    def with_recipe_defaults(self, train_defaults: Mapping[str, Any]) -> TrainConfig:
+        """A copy with the fields left at ``None`` taken from a recipe's ``train_defaults``."""
+        values = {
+            name: value for name, value in train_defaults.items() if getattr(self, name) is None
+        }
+        resolved = replace(self, **values)
+        if resolved.steps_per_batch is None:
+            resolved.steps_per_batch = DEFAULT_STEPS_PER_BATCH
+        resolved.validate()
+        return resolved
 
     def validate(self) -> None:
         positive = ("n_agents", "frames", "num_envs", "steps_per_batch", "eval_every")
         for name in positive:
-            if getattr(self, name) <= 0:
+            if getattr(self, name) is not None and getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.eval_episodes <= 0 or self.final_eval_episodes <= 0:
             raise ValueError("eval_episodes and final_eval_episodes must be positive")

@@ -129,6 +129,7 @@ class Trainer:
         self.env = self._make_env(config.num_envs, config.seed)
         self.eval_env = self._make_env(config.eval_episodes, config.seed + 10_000)
         self.recipe = recipe_factory(self.env)
+        self.config = config = config.with_recipe_defaults(self.recipe.train_defaults)
         self.primary_metric = PRIMARY_METRIC.get(config.scenario, "reward")
 
         self.frames_done = 0
