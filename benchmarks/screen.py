@@ -58,6 +58,11 @@ CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc-no-action-penalty": ("e", "no action penalty"),
     "cdc-sigma-anneal0.1": ("e", "exploration noise 0.3 annealed to 0.1 over the first 1M frames"),
     "cdc-terminate-on-success": ("f", "episodes end on success"),
+    "cdc-directed": (
+        "f",
+        "directed messages, c_uv != c_vu (Line's trained teams circulate through the slots: "
+        "a slot needs an agent's rank along the segment, which a symmetric pair message hides)",
+    ),
     "cdc-discrete": ("g", "discrete actions (Gumbel-softmax)"),
 }
 CANDIDATES.update(
@@ -190,7 +195,8 @@ def markdown(rows: list[dict]) -> str:
     lines += [
         "Groups: the candidates (a)-(g) of the screen's issue: (a) phi_s, (b) the critic, (c) "
         "the stable-time grid, (d) update interleaving, (e) optimisation and exploration, (f) "
-        "episode termination, (g) action space; `ablation` rows replace the heat kernel; "
+        "Line: episode termination and what its rollouts point to (shortfall.md), (g) action "
+        "space; `ablation` rows replace the heat kernel; "
         "`a+b+d` (`cdc-paper-shapes`, the first defaults) changes all three network shapes and "
         "the schedule at once.",
         "",

@@ -19,7 +19,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, write_result  # noqa: E402
 
 from torchrl_cdc.analysis.rollout import rollout_run  # noqa: E402
-from torchrl_cdc.analysis.shortfall import SHAPED_TASKS, shortfall  # noqa: E402
+from torchrl_cdc.analysis.shortfall import (  # noqa: E402
+    SETTLE_STEPS,
+    SHAPED_TASKS,
+    settling,
+    shortfall,
+)
 
 COLUMNS = (
     "success_at_end",
@@ -28,6 +33,8 @@ COLUMNS = (
     "spacing_share",
     "agents_on_shape",
     "agents_at_target",
+    "late_motion",
+    "late_target_changes",
 )
 
 
@@ -62,7 +69,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             "scenario": rollout.scenario,
             "frames": loaded.checkpoint_frames,
         }
-        rows.append({**row, **shortfall(rollout)})
+        rows.append({**row, **shortfall(rollout), **settling(rollout)})
         print(table(rows[-1:]), end="")
     path = write_result(
         args.out.resolve(), {"command": command, "episodes": args.episodes, "runs": rows}
@@ -75,6 +82,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "part only coordination can remove), and the fractions of agents within 0.05 of the "
         "curve and of their target, all on the last step (`success_at_end`: every agent at "
         "its target then; the paper's success counts an episode that got there at any step). "
+        f"Over the last {SETTLE_STEPS} steps: `late_motion`, the distance an agent moves per "
+        "step, and `late_target_changes`, the share of steps on which the optimal assignment "
+        "gives some agent another target (a team that has settled has both near 0). "
         "Means over episodes and agents.\n\n"
         f"    {command}\n\n"
     )

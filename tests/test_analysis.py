@@ -249,8 +249,56 @@ def test_shortfall_script_splits_the_matched_distance(runs, tmp_path):
     assert 0 <= row["shape_distance"] <= row["matched_distance"]
     assert 0 <= row["spacing_share"] <= 1
     assert row["agents_at_target"] <= row["agents_on_shape"]
+    assert row["late_motion"] >= 0 and 0 <= row["late_target_changes"] <= 1
     payload = json.loads(out.read_text())
     assert payload["runs"] == [row] and "shortfall.py" in payload["command"]
     assert "| run | frames | success_at_end |" in out.with_suffix(".md").read_text()
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])
+
+
+def _rollout_of(positions: torch.Tensor, matched_target: torch.Tensor, lengths: torch.Tensor):
+    from tensordict import TensorDict
+
+    from torchrl_cdc.analysis.rollout import CommunicationRollout
+
+    episodes, steps, n_agents = matched_target.shape
+    info = TensorDict({"matched_target": matched_target.unsqueeze(-1).float()}, [episodes, steps])
+    td = TensorDict({"next": {"agents": {"info": info}}}, [episodes, steps])
+    return CommunicationRollout(
+        scenario="line",
+        heat_kernel=torch.eye(n_agents).expand(episodes, steps, n_agents, n_agents),
+        positions=positions,
+        landmarks=torch.zeros(episodes, steps + 1, 2, 2),
+        lengths=lengths,
+        leaders=(),
+        metrics={},
+        rollout=td,
+    )
+
+
+def test_settling_tells_a_team_at_rest_from_one_that_circulates():
+    from torchrl_cdc.analysis.shortfall import settling
+
+    steps, n_agents = 20, 3
+    at_rest = torch.zeros(1, steps + 1, n_agents, 2)
+    fixed_targets = torch.arange(n_agents).expand(1, steps, n_agents)
+    rest = settling(_rollout_of(at_rest, fixed_targets, torch.tensor([steps])))
+    assert rest == {"late_motion": 0.0, "late_target_changes": 0.0}
+
+    # Every agent moves 0.1 a step and the slots rotate each step (a conveyor belt).
+    moving = torch.zeros(1, steps + 1, n_agents, 2)
+    moving[..., 0] = 0.1 * torch.arange(steps + 1).view(1, -1, 1)
+    rotating = (torch.arange(n_agents) + torch.arange(steps).view(-1, 1)) % n_agents
+    circulating = settling(_rollout_of(moving, rotating.unsqueeze(0), torch.tensor([steps])))
+    assert circulating["late_motion"] == pytest.approx(0.1)
+    assert circulating["late_target_changes"] == 1.0
+
+    # Only an episode's own last steps count: this one ended (terminated) at rest by step 8,
+    # and then the env kept moving and relabelling.
+    ended_early = moving.clone()
+    ended_early[:, :9] = moving[:, 9:10]  # at rest until step 9, then moving again
+    targets = rotating.clone()
+    targets[:8] = 0
+    early = settling(_rollout_of(ended_early, targets.unsqueeze(0), torch.tensor([8])), steps=5)
+    assert early == {"late_motion": 0.0, "late_target_changes": 0.0}

@@ -13,6 +13,11 @@ A team can miss that in two ways, which need different things from the policy:
 
 :func:`shape_distance` is an agent's distance to the curve; :func:`shortfall` compares it with
 the matched target distance that the reward and success use, at the end of greedy episodes.
+
+A team that misses can also be one that never settles: :func:`settling` measures, over the last
+steps of each episode, how far agents still move and how often the optimal assignment hands an
+agent another target (a team that circulates through the targets keeps both high while its
+matched distance stays flat).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from torchrl_cdc.envs.formation import SUCCESS_DISTANCE, TARGET_RADIUS
 from torchrl_cdc.keys import AGENTS
 
 SHAPED_TASKS = ("formation", "line")
+SETTLE_STEPS = 10  # the last steps of an episode over which settling is measured
 
 
 def shape_distance(scenario: str, agents: Tensor, landmarks: Tensor) -> Tensor:
@@ -71,4 +77,27 @@ def shortfall(rollout: CommunicationRollout) -> dict[str, float]:
     }
 
 
-__all__ = ["SHAPED_TASKS", "shape_distance", "shortfall"]
+def settling(rollout: CommunicationRollout, steps: int = SETTLE_STEPS) -> dict[str, float]:
+    """Whether the team has come to rest over the last ``steps`` steps of each episode.
+
+    Returns ``late_motion``, the mean distance an agent moves per step, and
+    ``late_target_changes``, the share of those steps on which the optimal assignment gives
+    some agent another target than on the step before (from the env's ``matched_target``).
+    """
+    lengths = rollout.lengths.long()
+    time = torch.arange(rollout.positions.shape[1] - 1, device=lengths.device)
+    last = (time >= (lengths - steps).clamp(min=0).unsqueeze(1)) & (
+        time < lengths.unsqueeze(1)
+    )  # (E, T): the episode's last `steps` steps
+    moved = torch.linalg.vector_norm(rollout.positions.diff(dim=1), dim=-1)  # (E, T, N)
+    late_motion = moved[last].mean().item()
+    targets = rollout.rollout[("next", *AGENTS("info", "matched_target"))][..., 0]  # (E, T, N)
+    changed = (targets.diff(dim=1) != 0).any(-1)  # (E, T - 1): step t + 1 against step t
+    counted = last[:, 1:] & last[:, :-1]
+    return {
+        "late_motion": late_motion,
+        "late_target_changes": changed[counted].float().mean().item(),
+    }
+
+
+__all__ = ["SETTLE_STEPS", "SHAPED_TASKS", "settling", "shape_distance", "shortfall"]

@@ -120,5 +120,6 @@ class FormationScenario(TargetMatchingScenario):
                 "success": outcome["success"].float(),
                 "distance": outcome["matched_distance"].mean(-1),
                 "matched_distance": outcome["matched_distance"],
+                "matched_target": outcome["assignment"].float(),
             },
         }

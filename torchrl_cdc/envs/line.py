@@ -84,5 +84,6 @@ class LineScenario(TargetMatchingScenario):
                 "success": outcome["success"].float(),
                 "distance": outcome["matched_distance"].mean(-1),
                 "matched_distance": outcome["matched_distance"],
+                "matched_target": outcome["assignment"].float(),
             },
         }
