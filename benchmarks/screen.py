@@ -60,8 +60,9 @@ CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc-terminate-on-success": ("f", "episodes end on success"),
     "cdc-directed": (
         "f",
-        "directed messages, c_uv != c_vu (Line's trained teams circulate through the slots: "
-        "a slot needs an agent's rank along the segment, which a symmetric pair message hides)",
+        "directed messages, c_uv != c_vu (Line's trained teams circulate through the slots; "
+        "a slot needs an agent's rank along the segment: a symmetric message cannot say which "
+        "of the pair is ahead, a directed one can count the senders behind its receiver)",
     ),
     "cdc-discrete": ("g", "discrete actions (Gumbel-softmax)"),
 }
