@@ -53,6 +53,26 @@ def assignment_outcome(positions: torch.Tensor, targets: torch.Tensor) -> dict[s
     }
 
 
+def matched_step_state(
+    observation: torch.Tensor, targets: torch.Tensor, outcome: dict[str, torch.Tensor]
+) -> dict[str, Any]:
+    """A step of Formation or Line: observation, reward, success and the per-agent info
+    (matched distance and the index of the matched target) from :func:`assignment_outcome`."""
+    return {
+        "obs": observation,
+        "reward": outcome["reward"],
+        "success": outcome["success"],
+        "targets": targets,
+        "assignment": outcome["assignment"],
+        "info": {
+            "success": outcome["success"].float(),
+            "distance": outcome["matched_distance"].mean(-1),
+            "matched_distance": outcome["matched_distance"],
+            "matched_target": outcome["assignment"].float(),
+        },
+    }
+
+
 class TargetMatchingScenario(SwarmScenario):
     """Formation and Line Control: agents matched to targets set by landmarks.
 
@@ -110,16 +130,5 @@ class FormationScenario(TargetMatchingScenario):
         targets = self.targets(positions)
         outcome = assignment_outcome(positions, targets)
         landmark = self.landmark_pos.unsqueeze(1).expand_as(positions)
-        return {
-            "obs": torch.cat((velocities, positions, landmark - positions), dim=-1),
-            "reward": outcome["reward"],
-            "success": outcome["success"],
-            "targets": targets,
-            "assignment": outcome["assignment"],
-            "info": {
-                "success": outcome["success"].float(),
-                "distance": outcome["matched_distance"].mean(-1),
-                "matched_distance": outcome["matched_distance"],
-                "matched_target": outcome["assignment"].float(),
-            },
-        }
+        observation = torch.cat((velocities, positions, landmark - positions), dim=-1)
+        return matched_step_state(observation, targets, outcome)

@@ -27,7 +27,11 @@ import torch
 from vmas.simulator.core import World
 
 from torchrl_cdc.envs.base import ARENA_HALF_WIDTH
-from torchrl_cdc.envs.formation import TargetMatchingScenario, assignment_outcome
+from torchrl_cdc.envs.formation import (
+    TargetMatchingScenario,
+    assignment_outcome,
+    matched_step_state,
+)
 
 LINE_LENGTH = 1.25
 START_HALF_WIDTH = 0.25  # the segment's first end spawns in [-0.25, 0.25]^2
@@ -74,16 +78,5 @@ class LineScenario(TargetMatchingScenario):
         outcome = assignment_outcome(positions, self.target_pos)
         start = self.landmark_pos[:, :1] - positions
         end = self.landmark_pos[:, 1:] - positions
-        return {
-            "obs": torch.cat((velocities, positions, start, end), dim=-1),
-            "reward": outcome["reward"],
-            "success": outcome["success"],
-            "targets": self.target_pos.clone(),
-            "assignment": outcome["assignment"],
-            "info": {
-                "success": outcome["success"].float(),
-                "distance": outcome["matched_distance"].mean(-1),
-                "matched_distance": outcome["matched_distance"],
-                "matched_target": outcome["assignment"].float(),
-            },
-        }
+        observation = torch.cat((velocities, positions, start, end), dim=-1)
+        return matched_step_state(observation, self.target_pos.clone(), outcome)
