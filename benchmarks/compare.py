@@ -88,6 +88,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         ["--scenario-kwarg", "terminate_on_success=True"],
     ),
     "cdc-discrete": ("train_cdc.py", ["--actions", "discrete"]),
+    "cdc-directed-time-step0.2": ("train_cdc.py", ["--directed-messages", "--time-step", "0.2"]),
 }
 # Screen rows measured with 10 updates per 1,000 frames, the schedule before the current
 # default: their records are archived (results/archive/runs_v4_*), and these names rerun them.

@@ -65,6 +65,10 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "of the pair is ahead, a directed one can count the senders behind its receiver)",
     ),
     "cdc-discrete": ("g", "discrete actions (Gumbel-softmax)"),
+    "cdc-directed-time-step0.2": (
+        "f+c",
+        "directed messages and the stable-time grid spaced 0.2 (the two best Line rows together)",
+    ),
 }
 CANDIDATES.update(
     {
