@@ -88,6 +88,10 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         ["--scenario-kwarg", "terminate_on_success=True"],
     ),
     "cdc-discrete": ("train_cdc.py", ["--actions", "discrete"]),
+    **{
+        f"cdc-action-penalty{weight}": ("train_cdc.py", ["--action-penalty", str(weight)])
+        for weight in (0.1, 0.3)
+    },
     "cdc-directed-time-step0.2": ("train_cdc.py", ["--directed-messages", "--time-step", "0.2"]),
 }
 # Screen rows measured with 10 updates per 1,000 frames, the schedule before the current

@@ -65,6 +65,14 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "of the pair is ahead, a directed one can count the senders behind its receiver)",
     ),
     "cdc-discrete": ("g", "discrete actions (Gumbel-softmax)"),
+    **{
+        f"cdc-action-penalty{weight}": (
+            "f",
+            f"action penalty {weight} (1e-3 by default; at the optimal Line configuration the "
+            "trained actor still pushes at |a| 0.8-1.0 and the critic barely prefers rest)",
+        )
+        for weight in (0.1, 0.3)
+    },
     "cdc-directed-time-step0.2": (
         "f+c",
         "directed messages and the stable-time grid spaced 0.2 (the two best Line rows together)",
