@@ -302,3 +302,26 @@ def test_settling_tells_a_team_at_rest_from_one_that_circulates():
     targets[:8] = 0
     early = settling(_rollout_of(ended_early, targets.unsqueeze(0), torch.tensor([8])), steps=5)
     assert early == {"late_motion": 0.0, "late_target_changes": 0.0}
+
+
+def test_rest_probe_starts_at_the_optimum(runs, tmp_path):
+    from torchrl_cdc.analysis.rest import place_on_targets, rest_action
+    from torchrl_cdc.envs import scenario_of
+
+    env = make_env("line", n_agents=3, num_envs=4, seed=0)
+    place_on_targets(env)
+    state = scenario_of(env).compute_step_state()
+    assert state["info"]["matched_distance"].max() < 1e-6 and bool(state["success"].all())
+    assert not rest_action(env).any()
+    discrete = make_env("formation", n_agents=3, num_envs=2, seed=0, continuous_actions=False)
+    assert (rest_action(discrete).argmax(-1) == 0).all()
+
+    script = load_script("benchmarks/rest_probe.py")
+    out = tmp_path / "rest.json"
+    (row,) = script.main([str(runs["formation"]), "--episodes", "3", "--out", str(out)])
+    assert row["scenario"] == "formation" and 0 <= row["critic_prefers_rest"] <= 1
+    assert_finite([row["actor_push"], row["q_actor"], row["q_rest"], row["critic_slope_at_rest"]])
+    assert sorted(row["drift"]) == [1, 5, 10, 25, 49]
+    assert json.loads(out.read_text())["runs"][0]["run"] == row["run"]
+    with pytest.raises(SystemExit):
+        script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])

@@ -27,6 +27,7 @@ from torchrl_cdc.analysis.rollout import (
     record_rollout,
     rollout_run,
 )
+from torchrl_cdc.analysis.rest import rest_probe
 from torchrl_cdc.analysis.shortfall import shape_distance, shortfall
 from torchrl_cdc.analysis.transfer import team_size_transfer, transfer_table_markdown
 
@@ -41,6 +42,7 @@ __all__ = [
     "eigenvector_centrality",
     "load_run",
     "record_rollout",
+    "rest_probe",
     "rollout_run",
     "shape_distance",
     "shortfall",

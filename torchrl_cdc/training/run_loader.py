@@ -19,6 +19,7 @@ import torch
 from torchrl.envs import EnvBase
 
 from torchrl_cdc.algorithms import ALGORITHMS
+from torchrl_cdc.algorithms.base import Recipe
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.checkpoint import load_checkpoint
 from torchrl_cdc.training.config import TrainConfig
@@ -66,6 +67,7 @@ class LoadedRun:
     algorithm_config: Any
     checkpoint: Path
     checkpoint_frames: int
+    recipe: Recipe | None = None
 
 
 def load_run(
@@ -74,12 +76,17 @@ def load_run(
     *,
     checkpoint: str = "best.pt",
     device: str | None = None,
+    with_recipe: bool = False,
 ) -> LoadedRun:
     """Rebuild the greedy policy of ``run_dir`` for ``env`` (any team size) and load its weights.
 
     ``checkpoint`` falls back to ``last.pt`` when missing. The policy's parameters are shared by
     all agents, so ``env`` may have another team size than the run was trained with (the
     critic is not needed: a fixed-size MLP critic is swapped for the recurrent one).
+
+    ``with_recipe=True`` also restores the whole recipe (critic, targets, optimisers) from the
+    checkpoint and returns it as ``LoadedRun.recipe``, for analyses that query the critic; it
+    needs a training checkpoint (not a shipped policy-only one) and the run's own team size.
     """
     run_dir = Path(run_dir)
     algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
@@ -92,6 +99,10 @@ def load_run(
     if getattr(algo_config, "critic", None) == "mlp" and n_agents != train_config.n_agents:
         algo_config.critic = "lstm"  # the fixed-size critic is not used by the policy
     recipe = ALGORITHMS[algorithm].recipe_cls(env, algo_config, device=device)
+    if with_recipe:
+        if "recipe" not in state:
+            raise ValueError(f"{path} holds the policy only; the critic needs a training checkpoint")
+        recipe.load_state_dict(state["recipe"])
     recipe.policy.load_state_dict(state["policy"])
     recipe.policy.eval()
     return LoadedRun(
@@ -101,6 +112,7 @@ def load_run(
         algorithm_config=algo_config,
         checkpoint=path,
         checkpoint_frames=int(state["frames_done"]),
+        recipe=recipe if with_recipe else None,
     )
 
 
