@@ -19,6 +19,7 @@ from torchrl_cdc.analysis.centrality import (
     eigenvector_centrality,
 )
 from torchrl_cdc.analysis.communication import analyse_communication
+from torchrl_cdc.analysis.rest import rest_probe
 from torchrl_cdc.analysis.rollout import (
     CommunicationRollout,
     LoadedRun,
@@ -27,7 +28,6 @@ from torchrl_cdc.analysis.rollout import (
     record_rollout,
     rollout_run,
 )
-from torchrl_cdc.analysis.rest import rest_probe
 from torchrl_cdc.analysis.shortfall import shape_distance, shortfall
 from torchrl_cdc.analysis.transfer import team_size_transfer, transfer_table_markdown
 

@@ -73,8 +73,6 @@ def _state_action_value(recipe: Any, observation: TensorDictBase, action: Tensor
         return loss.value_network(tensordict).get(loss.tensor_keys.state_action_value)
 
 
-
-
 def rest_probe(
     run_dir: str | Path, episodes: int = 200, *, seed: int = 777, checkpoint: str = "best.pt"
 ) -> dict[str, Any]:

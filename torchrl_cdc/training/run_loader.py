@@ -101,7 +101,9 @@ def load_run(
     recipe = ALGORITHMS[algorithm].recipe_cls(env, algo_config, device=device)
     if with_recipe:
         if "recipe" not in state:
-            raise ValueError(f"{path} holds the policy only; the critic needs a training checkpoint")
+            raise ValueError(
+                f"{path} holds the policy only; the critic needs a training checkpoint"
+            )
         recipe.load_state_dict(state["recipe"])
     recipe.policy.load_state_dict(state["policy"])
     recipe.policy.eval()
