@@ -185,10 +185,22 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
             word = "holds" if ahead else "does not hold"
             if len(seeds) < PROTOCOL_SEEDS:
                 word += " (provisional)"
+            # The verdict is the (mean success); the seeds and the reward beside it
+            # show when one seed decides it or the reward disagrees.
+            mine, theirs = (sorted(group, key=lambda run: run["seed"]) for group in (mine, theirs))
+            seed_wins = sum(
+                ours["metrics"]["success"]["mean"] > rivals["metrics"]["success"]["mean"]
+                for ours, rivals in zip(mine, theirs)
+            )
+            reward_gap = mean_of(mine, "reward") - mean_of(theirs, "reward")
+            reward_word = "ahead" if reward_gap > 0 else "behind" if reward_gap < 0 else "level"
             lines.append(
                 f"  - heat kernel ahead of {rival} (success, seeds {sorted(seeds)}): {word}; "
                 f"cdc {mean_std(metric_values(mine, 'success'))}, "
-                f"{rival} {mean_std(metric_values(theirs, 'success'))}."
+                f"{rival} {mean_std(metric_values(theirs, 'success'))}; ahead on "
+                f"{seed_wins} of {len(seeds)} seeds; on reward {reward_word} "
+                f"(cdc {mean_std(metric_values(mine, 'reward'))}, "
+                f"{rival} {mean_std(metric_values(theirs, 'reward'))})."
             )
     return lines + [""]
 

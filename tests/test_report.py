@@ -130,7 +130,15 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     formation = target_line(lines, "- formation, N = 4, success ≥ 0.9")
     assert "does not hold;" in formation and "(seeds: 1.00, 0.99, 0.65)" in formation
     rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0, 1])")
-    assert "holds (provisional); cdc 0.99 ± 0.01, cdc-mean 0.50 ± 0.00." in rival
+    assert "holds (provisional); cdc 0.99 ± 0.01, cdc-mean 0.50 ± 0.00;" in rival
+    assert "ahead on 2 of 2 seeds; on reward level" in rival
+
+    # One seed decides the mean, and the reward points the other way: both are said.
+    softmax = [record("cdc-softmax", 0, 1.0), record("cdc-softmax", 1, 0.0)]
+    softmax[0]["metrics"]["reward"]["mean"] = -4.0
+    lines = write_records(tmp_path, [*cdc, *softmax])
+    rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0, 1])")
+    assert "holds (provisional);" in rival and "ahead on 1 of 2 seeds; on reward behind" in rival
     assert "- line, N = 4: no CDC run yet." in lines
 
 
