@@ -21,14 +21,15 @@ from common import RESULTS, write_result  # noqa: E402
 from torchrl_cdc.analysis.rest import rest_probe  # noqa: E402
 
 COLUMNS = ("actor_push", "critic_prefers_rest", "q_actor", "q_rest", "critic_slope_at_rest")
+LAST_COLUMNS = ("speed_at_end",)
 
 
 def table(rows: list[dict]) -> str:
     steps = sorted(rows[0]["drift"], key=int) if rows else []
     drift_columns = [f"distance / success after {step}" for step in steps]
     lines = [
-        "| run | frames | " + " | ".join([*COLUMNS, *drift_columns]) + " |",
-        "|---" * (len(COLUMNS) + len(drift_columns) + 2) + "|",
+        "| run | frames | " + " | ".join([*COLUMNS, *drift_columns, *LAST_COLUMNS]) + " |",
+        "|---" * (len(COLUMNS) + len(drift_columns) + len(LAST_COLUMNS) + 2) + "|",
     ]
     for row in rows:
         values = [f"{row[column]:.3f}" for column in COLUMNS]
@@ -36,6 +37,7 @@ def table(rows: list[dict]) -> str:
             f"{row['drift'][step]['matched_distance']:.3f} / {row['drift'][step]['success']:.2f}"
             for step in steps
         ]
+        values += [f"{row[column]:.3f}" for column in LAST_COLUMNS]
         lines.append(f"| `{row['run']}` | {row['frames']:,} | " + " | ".join(values) + " |")
     return "\n".join(lines) + "\n"
 
@@ -68,7 +70,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "Q(o*, rest) > Q(o*, actor); `q_actor`, `q_rest`: their means; `critic_slope_at_rest`: "
         "|dQ/da| of one agent at rest. Then the greedy policy runs from there: mean matched "
         "distance and success after each number of steps (success needs every agent within "
-        "0.05).\n\n"
+        "0.05), and the agents' mean speed on the last step (`speed_at_end`).\n\n"
         f"    {command}\n\n"
     )
     path.with_suffix(".md").write_text(header + table(rows))

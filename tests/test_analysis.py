@@ -322,6 +322,7 @@ def test_rest_probe_starts_at_the_optimum(runs, tmp_path):
     assert row["scenario"] == "formation" and 0 <= row["critic_prefers_rest"] <= 1
     assert_finite([row["actor_push"], row["q_actor"], row["q_rest"], row["critic_slope_at_rest"]])
     assert sorted(row["drift"]) == [1, 5, 10, 25, 49]
+    assert row["speed_at_end"] >= 0
     assert json.loads(out.read_text())["runs"][0]["run"] == row["run"]
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])

@@ -10,7 +10,8 @@ matched target with zero velocity, and asks three questions of a trained run:
   share of episodes with ``Q(o*, rest) > Q(o*, pi(o*))``; ``critic_slope_at_rest``: the norm
   of one agent's ``dQ/da`` at rest, the push the actor's gradient gets there);
 * where does the team go from there? (mean matched distance and success after each of
-  :data:`DRIFT_STEPS` steps of the greedy policy).
+  :data:`DRIFT_STEPS` steps of the greedy policy, and ``speed_at_end``, the agents' mean
+  speed on the episode's last step).
 
 Formation's targets turn with the team, so a team that keeps circling loses nothing there;
 Line's are fixed, so a team that does not rest drifts off them.
@@ -113,4 +114,5 @@ def rest_probe(
         "q_rest": q_rest.mean().item(),
         "critic_slope_at_rest": slope.mean().item(),
         "drift": drift,
+        "speed_at_end": scenario_of(env).agent_velocities().norm(dim=-1).mean().item(),
     }
