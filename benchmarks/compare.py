@@ -93,6 +93,13 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         for weight in (0.1, 0.3)
     },
     "cdc-directed-time-step0.2": ("train_cdc.py", ["--directed-messages", "--time-step", "0.2"]),
+    "cdc-directed-action-penalty0.3": (
+        "train_cdc.py",
+        ["--directed-messages", "--action-penalty", "0.3"],
+    ),
+    # A diagnostic, not a candidate default: directed messages under the global average, whose
+    # equal weights let an agent count the senders ahead of it exactly.
+    "cdc-mean-directed": ("train_cdc.py", ["--weighting", "mean", "--directed-messages"]),
 }
 # Screen rows measured with 10 updates per 1,000 frames, the schedule before the current
 # default: their records are archived (results/archive/runs_v4_*), and these names rerun them.

@@ -77,6 +77,16 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "f+c",
         "directed messages and the stable-time grid spaced 0.2 (the two best Line rows together)",
     ),
+    "cdc-directed-action-penalty0.3": (
+        "f",
+        "directed messages and action penalty 0.3 (with the penalty alone, teams rest but in the "
+        "wrong places: rest_probe.md)",
+    ),
+    "cdc-mean-directed": (
+        "ablation",
+        "directed messages under the global average (equal weights let an agent count the "
+        "senders ahead of it exactly; a diagnostic of the heat kernel's uneven weights)",
+    ),
 }
 CANDIDATES.update(
     {
