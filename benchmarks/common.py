@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
 import shlex
 import sys
+from collections.abc import Callable
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -52,3 +54,43 @@ def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
     }
     path.write_text(json.dumps(payload, indent=2) + "\n")
     return path
+
+
+def per_run_report(
+    argv: list[str],
+    *,
+    description: str,
+    script: str,
+    out_name: str,
+    episodes: int,
+    row_of: Callable[[Path, int], dict[str, Any]],
+    table: Callable[[list[dict]], str],
+    header: str,
+) -> list[dict]:
+    """The ``RUN_DIR ... [--episodes E] [--out PATH]`` scripts: one row per run directory.
+
+    ``row_of(run_dir, episodes)`` measures a run (a ``ValueError`` is reported as a usage
+    error); writes the JSON (command, code version, episodes, rows) and, beside it, a Markdown
+    page of ``header``, the command and ``table(rows)``.
+    """
+    parser = argparse.ArgumentParser(
+        description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--episodes", type=int, default=episodes)
+    parser.add_argument("--out", type=Path, default=RESULTS / out_name)
+    args = parser.parse_args(argv)
+    run_command = shlex.join(["python", f"benchmarks/{script}", *argv])
+    rows = []
+    for run_dir in args.run_dirs:
+        try:
+            rows.append(row_of(run_dir, args.episodes))
+        except ValueError as error:
+            parser.error(f"{run_dir}: {error}")
+        print(table(rows[-1:]), end="")
+    path = write_result(
+        args.out.resolve(), {"command": run_command, "episodes": args.episodes, "runs": rows}
+    )
+    path.with_suffix(".md").write_text(f"{header}\n\n    {run_command}\n\n{table(rows)}")
+    print(f"wrote {path} and {path.with_suffix('.md')}")
+    return rows

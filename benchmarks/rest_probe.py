@@ -9,14 +9,12 @@ writes the JSON (command, code version, one row per run) and a Markdown table be
 
 from __future__ import annotations
 
-import argparse
-import shlex
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, write_result  # noqa: E402
+from common import per_run_report  # noqa: E402
 
 from torchrl_cdc.analysis.rest import rest_probe  # noqa: E402
 
@@ -42,40 +40,32 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+HEADER = (
+    "# At the optimum: does a trained team rest there?\n\n"
+    "Every episode starts with each agent on its matched target at rest. `actor_push`: how "
+    "far the greedy actor's action is from the rest action (0 = it rests; continuous "
+    "actions lie in [-1, 1]^2); `critic_prefers_rest`: share of episodes where "
+    "Q(o*, rest) > Q(o*, actor); `q_actor`, `q_rest`: their means; `critic_slope_at_rest`: "
+    "|dQ/da| of one agent at rest. Then the greedy policy runs from there: mean matched "
+    "distance and success after each number of steps (success needs every agent within "
+    "0.05), and the agents' mean speed on the last step (`speed_at_end`)."
+)
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    return per_run_report(
+        sys.argv[1:] if argv is None else argv,
+        description=__doc__,
+        script="rest_probe.py",
+        out_name="rest_probe.json",
+        episodes=200,
+        row_of=lambda run_dir, episodes: {
+            "run": run_dir.name,
+            **rest_probe(run_dir, episodes=episodes),
+        },
+        table=table,
+        header=HEADER,
     )
-    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--out", type=Path, default=RESULTS / "rest_probe.json")
-    argv = sys.argv[1:] if argv is None else argv
-    args = parser.parse_args(argv)
-    command = shlex.join(["python", "benchmarks/rest_probe.py", *argv])
-    rows = []
-    for run_dir in args.run_dirs:
-        try:
-            rows.append({"run": run_dir.name, **rest_probe(run_dir, episodes=args.episodes)})
-        except ValueError as error:
-            parser.error(str(error))
-        print(table(rows[-1:]), end="")
-    path = write_result(
-        args.out.resolve(), {"command": command, "episodes": args.episodes, "runs": rows}
-    )
-    header = (
-        "# At the optimum: does a trained team rest there?\n\n"
-        "Every episode starts with each agent on its matched target at rest. `actor_push`: how "
-        "far the greedy actor's action is from the rest action (0 = it rests; continuous "
-        "actions lie in [-1, 1]^2); `critic_prefers_rest`: share of episodes where "
-        "Q(o*, rest) > Q(o*, actor); `q_actor`, `q_rest`: their means; `critic_slope_at_rest`: "
-        "|dQ/da| of one agent at rest. Then the greedy policy runs from there: mean matched "
-        "distance and success after each number of steps (success needs every agent within "
-        "0.05), and the agents' mean speed on the last step (`speed_at_end`).\n\n"
-        f"    {command}\n\n"
-    )
-    path.with_suffix(".md").write_text(header + table(rows))
-    print(f"wrote {path} and {path.with_suffix('.md')}")
-    return rows
 
 
 if __name__ == "__main__":

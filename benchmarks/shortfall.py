@@ -9,14 +9,12 @@ For each run, greedy episodes of its best checkpoint on the evaluation seed; wri
 
 from __future__ import annotations
 
-import argparse
-import shlex
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, write_result  # noqa: E402
+from common import per_run_report  # noqa: E402
 
 from torchrl_cdc.analysis.rollout import rollout_run  # noqa: E402
 from torchrl_cdc.analysis.shortfall import (  # noqa: E402
@@ -49,48 +47,40 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def shortfall_row(run_dir: Path, episodes: int) -> dict:
+    rollout, loaded = rollout_run(run_dir, episodes=episodes)
+    if rollout.scenario not in SHAPED_TASKS:
+        raise ValueError(f"a {rollout.scenario} run; shortfall covers {SHAPED_TASKS}")
+    row = {"run": run_dir.name, "scenario": rollout.scenario, "frames": loaded.checkpoint_frames}
+    return {**row, **shortfall(rollout), **settling(rollout)}
+
+
+HEADER = (
+    "# Shape or spacing: where trained runs miss success\n\n"
+    "At the end of greedy episodes: `matched_distance` to the matched target (the reward's), "
+    "`shape_distance` to the curve the targets lie on (Formation: the circle of radius 0.5; "
+    "Line: the segment between the landmarks), `spacing_share` = 1 - shape / matched (the "
+    "part only coordination can remove), and the fractions of agents within 0.05 of the "
+    "curve and of their target, all on the last step (`success_at_end`: every agent at "
+    "its target then; the paper's success counts an episode that got there at any step). "
+    f"Over the last {SETTLE_STEPS} steps: `late_motion`, the distance an agent moves per "
+    "step, and `late_target_changes`, the share of steps on which the optimal assignment "
+    "gives some agent another target (a team that has settled has both near 0). "
+    "Means over episodes and agents."
+)
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    return per_run_report(
+        sys.argv[1:] if argv is None else argv,
+        description=__doc__,
+        script="shortfall.py",
+        out_name="shortfall.json",
+        episodes=100,
+        row_of=shortfall_row,
+        table=table,
+        header=HEADER,
     )
-    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--out", type=Path, default=RESULTS / "shortfall.json")
-    argv = sys.argv[1:] if argv is None else argv
-    args = parser.parse_args(argv)
-    command = shlex.join(["python", "benchmarks/shortfall.py", *argv])
-    rows = []
-    for run_dir in args.run_dirs:
-        rollout, loaded = rollout_run(run_dir, episodes=args.episodes)
-        if rollout.scenario not in SHAPED_TASKS:
-            parser.error(f"{run_dir}: a {rollout.scenario} run; shortfall covers {SHAPED_TASKS}")
-        row = {
-            "run": run_dir.name,
-            "scenario": rollout.scenario,
-            "frames": loaded.checkpoint_frames,
-        }
-        rows.append({**row, **shortfall(rollout), **settling(rollout)})
-        print(table(rows[-1:]), end="")
-    path = write_result(
-        args.out.resolve(), {"command": command, "episodes": args.episodes, "runs": rows}
-    )
-    header = (
-        "# Shape or spacing: where trained runs miss success\n\n"
-        "At the end of greedy episodes: `matched_distance` to the matched target (the reward's), "
-        "`shape_distance` to the curve the targets lie on (Formation: the circle of radius 0.5; "
-        "Line: the segment between the landmarks), `spacing_share` = 1 - shape / matched (the "
-        "part only coordination can remove), and the fractions of agents within 0.05 of the "
-        "curve and of their target, all on the last step (`success_at_end`: every agent at "
-        "its target then; the paper's success counts an episode that got there at any step). "
-        f"Over the last {SETTLE_STEPS} steps: `late_motion`, the distance an agent moves per "
-        "step, and `late_target_changes`, the share of steps on which the optimal assignment "
-        "gives some agent another target (a team that has settled has both near 0). "
-        "Means over episodes and agents.\n\n"
-        f"    {command}\n\n"
-    )
-    path.with_suffix(".md").write_text(header + table(rows))
-    print(f"wrote {path} and {path.with_suffix('.md')}")
-    return rows
 
 
 if __name__ == "__main__":
