@@ -144,9 +144,7 @@ class MessageWeighting(nn.Module):
         self._check_strength(strength, mask)
         self._check_messages(messages, strength)
         weights = self._weights(strength, mask)
-        # A broadcast product summed over v, not einsum: einsum lowers this to a bmm of
-        # B * N products of (1 x N) by (N x F), whose backward is twice as slow on CPU.
-        message = (weights.to(messages.dtype).unsqueeze(-1) * messages).sum(-2)
+        message = torch.einsum("...uv,...uvf->...uf", weights.to(messages.dtype), messages)
         return message, weights
 
     def _knn(self, strength: Tensor, present: Tensor, pair: Tensor) -> Tensor:
