@@ -176,10 +176,11 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
             f"- {task}, N = {n_agents}, success ≥ {mean_target} on average and ≥ {seed_floor} "
             f"on every seed: {word}; {describe(cdc, 'success')} (seeds: {each})."
         )
+        not_run = []
         for rival in HEAT_KERNEL_RIVALS[(task, n_agents)]:
             mine, theirs, seeds = on_shared_seeds(cdc, runs.get((task, n_agents, rival), []))
             if not seeds:
-                lines.append(f"  - heat kernel ahead of {rival}: no {rival} run yet.")
+                not_run.append(rival)
                 continue
             ahead = mean_of(mine, "success") > mean_of(theirs, "success")
             word = "holds" if ahead else "does not hold"
@@ -202,6 +203,8 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
                 f"(cdc {mean_std(metric_values(mine, 'reward'))}, "
                 f"{rival} {mean_std(metric_values(theirs, 'reward'))})."
             )
+        if not_run:
+            lines.append(f"  - heat kernel ahead of {', '.join(not_run)}: no run yet.")
     return lines + [""]
 
 
@@ -274,12 +277,13 @@ def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[
         "- The heat kernel ahead of every ablation on Formation, N = 4 (success, on the seeds "
         "both have run):"
     ]
+    not_run = []
     for name in ABLATIONS:
         cdc, ablation, seeds = on_shared_seeds(
             runs.get(("formation", 4, "cdc"), []), runs.get(("formation", 4, name), [])
         )
         if not seeds:
-            lines.append(f"  - {name}: no run yet.")
+            not_run.append(name)
             continue
         holds = mean_of(cdc, "success") > mean_of(ablation, "success")
         complete = len(cdc) >= PROTOCOL_SEEDS and len(ablation) >= PROTOCOL_SEEDS
@@ -290,6 +294,8 @@ def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[
             f"{name} {mean_std(metric_values(ablation, 'success'))} "
             f"(reward {mean_std(metric_values(ablation, 'reward'))})."
         )
+    if not_run:
+        lines.append(f"  - no run yet: {', '.join(not_run)}.")
     return lines
 
 

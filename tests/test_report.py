@@ -102,7 +102,8 @@ def test_targets_fail_and_stay_provisional_with_few_seeds(tmp_path):
     # The ablation is compared with the heat kernel on the seeds both have: seed 0 only.
     ablation = target_line(lines, "- cdc-mean, seeds [0]: ")
     assert "does not hold (provisional); cdc 0.10" in ablation
-    assert target_line(lines, "- cdc-knn: ") == "  - cdc-knn: no run yet."
+    not_run = target_line(lines, "- no run yet: ")
+    assert "cdc-knn" in not_run and "cdc-mean" not in not_run
 
 
 def test_target_cannot_be_judged_without_baselines(tmp_path):
