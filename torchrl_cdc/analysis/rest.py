@@ -81,16 +81,18 @@ def rest_probe(
     env = make_run_env(run_dir, episodes, seed=seed)
     loaded = load_run(run_dir, env, checkpoint=checkpoint, with_recipe=True)
     if not hasattr(loaded.recipe.loss_module, "value_network"):
-        raise ValueError(f"{run_dir}: a {loaded.algorithm} run has no state-action critic")
+        raise ValueError(f"a {loaded.algorithm} run has no state-action critic")
     observation = place_on_targets(env)
     rest = rest_action(env)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         actor = loaded.policy(observation.clone())[AGENTS.action]
         q_actor = _state_action_value(loaded.recipe, observation, actor).reshape(episodes, -1)
-        q_rest = _state_action_value(loaded.recipe, observation, rest).reshape(episodes, -1)
+    # One critic pass at rest gives both Q(o*, rest) and its slope in the action alone.
     probe_action = rest.clone().requires_grad_(True)
-    _state_action_value(loaded.recipe, observation, probe_action).sum().backward()
-    slope = probe_action.grad.norm(dim=-1)
+    q_rest = _state_action_value(loaded.recipe, observation, probe_action)
+    (slope,) = torch.autograd.grad(q_rest.sum(), probe_action)
+    slope = slope.norm(dim=-1)
+    q_rest = q_rest.detach().reshape(episodes, -1)
 
     horizon = episode_horizon(env)
     report_after = {*DRIFT_STEPS, horizon - 1}
