@@ -97,6 +97,16 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         "train_cdc.py",
         ["--directed-messages", "--action-penalty", "0.3"],
     ),
+    # Line: with the 0.2 grid the kernel keeps only ~0.31 of an agent's own message (0.95 with
+    # 0.05; heat_kernel_weights.json), and Line's slot needs the agent's own position precisely.
+    "cdc-time-step0.2-own-obs": (
+        "train_cdc.py",
+        ["--time-step", "0.2", "--policy-sees-observation"],
+    ),
+    "cdc-directed-time-step0.2-own-obs": (
+        "train_cdc.py",
+        ["--directed-messages", "--time-step", "0.2", "--policy-sees-observation"],
+    ),
     # A diagnostic, not a candidate default: directed messages under the global average, whose
     # equal weights let an agent count the senders ahead of it exactly.
     "cdc-mean-directed": ("train_cdc.py", ["--weighting", "mean", "--directed-messages"]),

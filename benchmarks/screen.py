@@ -82,6 +82,16 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "directed messages and action penalty 0.3 (with the penalty alone, teams rest but in the "
         "wrong places: rest_probe.md)",
     ),
+    "cdc-time-step0.2-own-obs": (
+        "c+f",
+        "the 0.2 grid and the policy sees its own observation, a_u = phi_p(m_u, o_u) (with the "
+        "0.2 grid the kernel keeps ~0.31 of an agent's own message, with 0.05 0.95; a Line slot "
+        "needs the agent's own position precisely)",
+    ),
+    "cdc-directed-time-step0.2-own-obs": (
+        "f+c+f",
+        "directed messages, the 0.2 grid and the policy sees its own observation",
+    ),
     "cdc-mean-directed": (
         "ablation",
         "directed messages under the global average (equal weights let an agent count the "
