@@ -40,6 +40,10 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 RECORDS = RESULTS / "runs.jsonl"
 
+# The stable-time grid before it became 0.2 (issue 19): the variants that name archived records
+# (results/archive/runs_v3_*, _v4_*, _v5_*) carry it, so that they rerun what those runs trained.
+EARLIER_GRID = ["--time-step", "0.05"]
+
 # variant name -> (entry point, flags)
 VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc": ("train_cdc.py", []),
@@ -74,12 +78,13 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-paper-shapes": (
         "train_cdc.py",
         ["--strength-hidden-sizes", "64,64", "--no-critic-encoder", "--critic-head-sizes", "64"]
-        + ["--steps-per-batch", "10"],
+        + ["--steps-per-batch", "10", *EARLIER_GRID],
     ),
     **{
-        f"cdc-time-step{step}": ("train_cdc.py", ["--time-step", str(step)]) for step in (0.01, 0.2)
+        f"cdc-time-step{step}": ("train_cdc.py", ["--time-step", str(step)])
+        for step in (0.01, 0.05)
     },
-    "cdc-10-updates-per-1000-frames": ("train_cdc.py", ["--steps-per-batch", "10"]),
+    "cdc-10-updates-per-1000-frames": ("train_cdc.py", ["--steps-per-batch", "10", *EARLIER_GRID]),
     "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),
     "cdc-sigma-anneal0.1": ("train_cdc.py", ["--sigma-end", "0.1"]),
@@ -92,32 +97,46 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         f"cdc-action-penalty{weight}": ("train_cdc.py", ["--action-penalty", str(weight)])
         for weight in (0.1, 0.3)
     },
-    "cdc-directed-time-step0.2": ("train_cdc.py", ["--directed-messages", "--time-step", "0.2"]),
     "cdc-directed-action-penalty0.3": (
         "train_cdc.py",
         ["--directed-messages", "--action-penalty", "0.3"],
     ),
-    # Line: with the 0.2 grid the kernel keeps only ~0.31 of an agent's own message (0.95 with
-    # 0.05; heat_kernel_weights.json), and Line's slot needs the agent's own position precisely.
-    "cdc-time-step0.2-own-obs": (
+    # Line: the kernel keeps only ~0.31 of an agent's own message (0.95 with the earlier 0.05
+    # grid; connectivity_*.json), and Line's slot needs the agent's own position precisely.
+    "cdc-directed-own-obs": (
         "train_cdc.py",
-        ["--time-step", "0.2", "--policy-sees-observation"],
-    ),
-    "cdc-directed-time-step0.2-own-obs": (
-        "train_cdc.py",
-        ["--directed-messages", "--time-step", "0.2", "--policy-sees-observation"],
+        ["--directed-messages", "--policy-sees-observation"],
     ),
     # A diagnostic, not a candidate default: directed messages under the global average, whose
     # equal weights let an agent count the senders ahead of it exactly.
     "cdc-mean-directed": ("train_cdc.py", ["--weighting", "mean", "--directed-messages"]),
 }
-# Screen rows measured with 10 updates per 1,000 frames, the schedule before the current
-# default: their records are archived (results/archive/runs_v4_*), and these names rerun them.
-EARLIER_SCHEDULE = ("cdc-mean", "cdc-time-step0.2", "cdc-sigma-anneal0.1")
+# Screen rows measured on the 0.05 grid, one change from the defaults of their time: their
+# records are archived (results/archive/runs_v5_*), and these names rerun them.
+EARLIER_GRID_ROWS = (
+    "cdc-directed",
+    "cdc-discrete",
+    "cdc-action-penalty0.1",
+    "cdc-action-penalty0.3",
+    "cdc-directed-action-penalty0.3",
+)
+# Screen rows measured with 10 updates per 1,000 frames (and the 0.05 grid unless they set
+# another), the schedule before the current one: archived in results/archive/runs_v4_*.
+EARLIER_SCHEDULE = {
+    "cdc-mean": [*VARIANTS["cdc-mean"][1], *EARLIER_GRID],
+    "cdc-time-step0.2": ["--time-step", "0.2"],
+    "cdc-sigma-anneal0.1": [*VARIANTS["cdc-sigma-anneal0.1"][1], *EARLIER_GRID],
+}
 VARIANTS.update(
     {
-        f"{name}-10-per-1000": (VARIANTS[name][0], [*VARIANTS[name][1], "--steps-per-batch", "10"])
-        for name in EARLIER_SCHEDULE
+        f"{name}-time-step0.05": ("train_cdc.py", [*VARIANTS[name][1], *EARLIER_GRID])
+        for name in EARLIER_GRID_ROWS
+    }
+)
+VARIANTS.update(
+    {
+        f"{name}-10-per-1000": ("train_cdc.py", [*flags, "--steps-per-batch", "10"])
+        for name, flags in EARLIER_SCHEDULE.items()
     }
 )
 BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}

@@ -35,7 +35,7 @@ CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc": (
         "defaults",
         "one linear phi_s; critic with Linear+ReLU encoder and linear Q head; one update after "
-        "every 100 frames",
+        "every 100 frames; stable-time grid spaced 0.2",
     ),
     "cdc-mean": ("ablation", "global average instead of the heat kernel (Eq. 6's H)"),
     "cdc-deep-phis": ("a", "phi_s with two hidden layers of 64 (the paper's text)"),
@@ -46,12 +46,16 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "all three of the paper's shapes and 10 updates per 1,000 frames (the first defaults)",
     ),
     "cdc-time-step0.01": ("c", "stable-time grid spaced 0.01"),
-    "cdc-time-step0.2": ("c", "stable-time grid spaced 0.2"),
+    "cdc-time-step0.05": (
+        "c",
+        "stable-time grid spaced 0.05 (the previous default, with H_uu = 0.95 on every graph; the "
+        "rows ending in `-time-step0.05` are one change from it)",
+    ),
     "cdc-integer-times": ("c", "stable-time grid on integer times"),
     "cdc-10-updates-per-1000-frames": (
         "d",
-        "10 updates after every 1,000 frames (the previous defaults; the rows below ending in "
-        "`-10-per-1000` are one change from it)",
+        "10 updates after every 1,000 frames and the 0.05 grid (the defaults before the current "
+        "schedule and grid; the rows ending in `-10-per-1000` are one change from it)",
     ),
     "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
     "cdc-no-grad-clip": ("e", "no gradient clip"),
@@ -73,24 +77,20 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         )
         for weight in (0.1, 0.3)
     },
-    "cdc-directed-time-step0.2": (
-        "f+c",
-        "directed messages and the stable-time grid spaced 0.2 (the two best Line rows together)",
-    ),
     "cdc-directed-action-penalty0.3": (
         "f",
         "directed messages and action penalty 0.3 (with the penalty alone, teams rest but in the "
         "wrong places: rest_probe.md)",
     ),
-    "cdc-time-step0.2-own-obs": (
-        "c+f",
-        "the 0.2 grid and the policy sees its own observation, a_u = phi_p(m_u, o_u) (with the "
-        "0.2 grid the kernel keeps ~0.31 of an agent's own message, with 0.05 0.95; a Line slot "
-        "needs the agent's own position precisely)",
+    "cdc-own-obs": (
+        "f",
+        "the policy sees its own observation, a_u = phi_p(m_u, o_u) (the kernel keeps ~0.31 of an "
+        "agent's own message, 0.95 with the 0.05 grid: connectivity_*.json; a Line slot needs "
+        "the agent's own position precisely)",
     ),
-    "cdc-directed-time-step0.2-own-obs": (
-        "f+c+f",
-        "directed messages, the 0.2 grid and the policy sees its own observation",
+    "cdc-directed-own-obs": (
+        "f",
+        "directed messages and the policy sees its own observation",
     ),
     "cdc-mean-directed": (
         "ablation",
@@ -100,11 +100,24 @@ CANDIDATES: dict[str, tuple[str, str]] = {
 }
 CANDIDATES.update(
     {
-        f"{name}-10-per-1000": (
+        f"{name}-time-step0.05": (
             CANDIDATES[name][0],
-            f"{CANDIDATES[name][1]}, with 10 updates per 1,000 frames",
+            f"{CANDIDATES[name][1]}, with the 0.05 grid",
         )
-        for name in compare.EARLIER_SCHEDULE
+        for name in compare.EARLIER_GRID_ROWS
+    }
+)
+CANDIDATES.update(
+    {
+        f"{name}-10-per-1000": (
+            group,
+            f"{change}, with 10 updates per 1,000 frames",
+        )
+        for name, (group, change) in {
+            "cdc-mean": CANDIDATES["cdc-mean"],
+            "cdc-time-step0.2": ("c", "stable-time grid spaced 0.2"),
+            "cdc-sigma-anneal0.1": CANDIDATES["cdc-sigma-anneal0.1"],
+        }.items()
     }
 )
 SCREEN_FRAMES = 1_500_000
@@ -117,10 +130,13 @@ PLATEAU_THRESHOLD = {"formation": -12.0, "line": -12.0}
 # runs, and those made before the schedule changed ``cdc-10-updates-per-1000-frames`` runs
 # and its one-change rows: the screen reads them instead of training them again.
 SCHEDULE_ARCHIVE = RESULTS / "archive" / "runs_v4_ten_updates_per_1000_frames"
+GRID_ARCHIVE = RESULTS / "archive" / "runs_v5_time_step_0_05"
 ARCHIVED = {
     "cdc-paper-shapes": (RESULTS / "archive" / "runs_v3_deep_phis_raw_critic", "cdc"),
     "cdc-10-updates-per-1000-frames": (SCHEDULE_ARCHIVE, "cdc"),
     **{f"{name}-10-per-1000": (SCHEDULE_ARCHIVE, name) for name in compare.EARLIER_SCHEDULE},
+    "cdc-time-step0.05": (GRID_ARCHIVE, "cdc"),
+    **{f"{name}-time-step0.05": (GRID_ARCHIVE, name) for name in compare.EARLIER_GRID_ROWS},
 }
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -228,3 +230,53 @@ def test_a_run_started_with_other_flags_is_neither_reused_nor_resumed(tmp_path):
     with pytest.raises(SystemExit, match="another --runs-dir"):
         compare._check_same_flags(out, same[:-2])
     compare._check_same_flags(tmp_path / "new_run", same[:-2])  # nothing started there yet
+
+
+# Read only by the heat kernel: a run under another weighting trains the same whatever they are.
+HEAT_KERNEL_FIELDS = {"time_step", "delta", "fixed_time"}
+TASK_FIELDS = ("steps_per_batch", "num_envs", "continuous_actions", "scenario_kwargs")
+
+
+def committed_cdc_runs() -> list[tuple[str, Path]]:
+    """``(variant that reruns it, run directory)`` for every committed CDC record: those in
+    ``runs.jsonl`` by the variant their ``reproduce`` command names, the archived ones the
+    screen reads by the variant it reads them as."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location("screen", ROOT / "benchmarks" / "screen.py")
+    screen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(screen)
+    results = ROOT / "benchmarks" / "results"
+    runs = []
+    for record in screen.compare.load_records():
+        if record["algorithm"] == "cdc":
+            variant = re.search(r"--algorithms (\S+)", record["reproduce"]).group(1)
+            runs.append((variant, results / "runs" / record["run"]))
+    for variant, (folder, archived_variant) in screen.ARCHIVED.items():
+        lines = folder.with_suffix(".jsonl").read_text().splitlines()
+        for record in map(json.loads, filter(str.strip, lines)):
+            if record["variant"] == archived_variant:
+                runs.append((variant, folder / record["run"]))
+    return runs
+
+
+def test_every_committed_cdc_run_is_rerun_by_the_variant_named_for_it():
+    """A variant renamed, or a default changed, leaves no record whose command trains
+    something else today."""
+    from torchrl_cdc.algorithms import ALGORITHMS
+    from torchrl_cdc.training.cli import configs_from_flags
+    from torchrl_cdc.training.run_loader import load_run_configs
+
+    compare = load_compare()
+    runs = committed_cdc_runs()
+    assert runs
+    for variant, run_dir in runs:
+        assert variant in compare.VARIANTS, f"{run_dir.name}: no variant {variant!r}"
+        _, trained_task, trained, _ = load_run_configs(run_dir)
+        _, task, config = configs_from_flags(["cdc"], compare.VARIANTS[variant][1])
+        task = task.with_recipe_defaults(ALGORITHMS["cdc"].recipe_cls.train_defaults)
+        ignored = HEAT_KERNEL_FIELDS if trained.weighting not in ("heat", "heat_fixed") else set()
+        expected = {k: v for k, v in trained.to_dict().items() if k not in ignored}
+        actual = {k: v for k, v in config.to_dict().items() if k not in ignored}
+        assert actual == expected, f"{run_dir.name}: {variant} trains another configuration"
+        for field in TASK_FIELDS:
+            assert getattr(task, field) == getattr(trained_task, field), (run_dir.name, field)

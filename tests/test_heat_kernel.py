@@ -128,9 +128,10 @@ def test_long_paths_need_late_times() -> None:
     step = torch.arange(n - 1)
     path[:, step, step + 1] = path[:, step + 1, step] = 1.0
     path[1] = path[1] * random_graph(n, n, seed=24)
-    expected, index, _ = reference_stable_heat_kernel(path, return_index=True)
+    fine = default_times(step=0.05)  # p_hat ~ 5 lies past the search's first chunks on it
+    expected, index, _ = reference_stable_heat_kernel(path, times=fine, return_index=True)
     assert index.max() > 96
-    assert_close(stable_heat_kernel(path), expected)
+    assert_close(stable_heat_kernel(path, times=fine), expected)
 
 
 def test_near_threshold_entries_follow_the_reference() -> None:
@@ -166,8 +167,8 @@ def test_custom_times_and_no_qualifying_time() -> None:
 def test_default_times() -> None:
     times = default_times()
     assert times.shape == (300,)
-    assert times[0].item() == pytest.approx(0.05) and times[-1].item() == pytest.approx(15.0)
-    torch.testing.assert_close(times.diff(), torch.full((299,), 0.05, dtype=F64))
+    assert times[0].item() == pytest.approx(0.2) and times[-1].item() == pytest.approx(60.0)
+    torch.testing.assert_close(times.diff(), torch.full((299,), 0.2, dtype=F64))
 
 
 # --- masks, isolated nodes and adversarial inputs -------------------------------------------

@@ -3,11 +3,12 @@
 Defaults are the paper's (Section 4.2) except two network shapes: phi_s (Eq. 2) is one linear
 layer on ``c_uv`` (``strength_hidden_sizes=()``; the paper's text gives two hidden layers), and
 the critic encodes each ``(o_i, a_i)`` with ``Linear + ReLU`` before its LSTM and reads Q with
-one ``Linear`` (``critic_encoder``, ``critic_head_sizes``). The rest as the paper: two hidden
-layers of 64 units elsewhere, an LSTM critic with 64 units, Adam with learning rates 1e-4 (actor) and 1e-3 (critic), gamma = 0.95, tau = 0.01, a
-replay buffer of 1e6 transitions, batches of 1024 and one update after every 100 new transitions
-(``train_defaults``: 100 environments x 1 step per collection), and
-heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADDPG's penalty of
+one ``Linear`` (``critic_encoder``, ``critic_head_sizes``); and the stable-time grid (Eq. 5),
+whose spacing the paper does not give, is 0.2 (``time_step``). The rest as the paper: two hidden
+layers of 64 units elsewhere, an LSTM critic with 64 units, Adam with learning rates 1e-4
+(actor) and 1e-3 (critic), gamma = 0.95, tau = 0.01, a replay buffer of 1e6 transitions,
+batches of 1024 and one update after every 100 new transitions (``train_defaults``: 100
+environments x 1 step per collection), and heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADDPG's penalty of
 1e-3 on the squared pre-activations (see ``DeterministicActorCriticConfig.action_penalty``).
 """
 
@@ -27,6 +28,7 @@ from torchrl_cdc.algorithms.deterministic import (
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import (
     DEFAULT_DELTA,
+    DEFAULT_TIME_STEP,
     WEIGHTINGS,
     CDCActor,
     MLPCentralCritic,
@@ -46,9 +48,10 @@ class CDCConfig(DeterministicActorCriticConfig):
     weighting: str = "heat"
     delta: float = DEFAULT_DELTA
     # Spacing of the P = 300 diffusion times searched for the stable time (Eq. 5). The paper
-    # gives P but not the spacing: 0.05 searches p in (0, 15]; 1.0 reads its "p = 1 to P" as
-    # integer times, which reach the stationary kernel on a connected graph.
-    time_step: float = 0.05
+    # gives P but not the spacing: 0.2 searches p in (0, 60]; 0.05 (the earlier default) makes
+    # H_uu = 0.95 on every graph; 1.0 reads its "p = 1 to P" as integer times, which reach the
+    # stationary kernel on a connected graph.
+    time_step: float = DEFAULT_TIME_STEP
     fixed_time: float = 1.0
     # phi_s's hidden layers; () is one linear layer on c_uv (the paper's text: (64, 64)).
     strength_hidden_sizes: tuple[int, ...] = ()
@@ -65,6 +68,7 @@ class CDCConfig(DeterministicActorCriticConfig):
         "strength_hidden_sizes": (64, 64),
         "critic_encoder": False,
         "critic_head_sizes": (64,),
+        "time_step": 0.05,
     }
 
     def validate(self) -> None:

@@ -34,7 +34,14 @@ from torchrl.modules import MLP
 
 from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
 from torchrl_cdc.keys import AGENTS
-from torchrl_cdc.modules import DEFAULT_DELTA, WEIGHTINGS, GraphBuilder, HeatKernelAttention
+from torchrl_cdc.modules import (
+    DEFAULT_DELTA,
+    DEFAULT_TIME_STEP,
+    WEIGHTINGS,
+    GraphBuilder,
+    HeatKernelAttention,
+    default_times,
+)
 
 
 @dataclass
@@ -47,9 +54,12 @@ class IPPOHeatKernelConfig(IPPOConfig):
 
     message_dim: int = 64
     strength_hidden_sizes: tuple[int, ...] = ()
-    LEGACY_VALUES: ClassVar[dict[str, Any]] = {"strength_hidden_sizes": (64, 64)}
+    # What a run saved before these fields existed was trained with, so it loads as it was.
+    LEGACY_VALUES: ClassVar[dict[str, Any]] = {"strength_hidden_sizes": (64, 64), "time_step": 0.05}
     weighting: str = "heat"
     delta: float = DEFAULT_DELTA
+    # Spacing of the stable-time grid, as CDCConfig.time_step.
+    time_step: float = DEFAULT_TIME_STEP
     fixed_time: float = 1.0
 
     def validate(self) -> None:
@@ -58,6 +68,8 @@ class IPPOHeatKernelConfig(IPPOConfig):
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
         if not 0.0 < self.delta < 1.0:
             raise ValueError(f"delta must be in (0, 1), got {self.delta}")
+        if not self.time_step > 0.0:
+            raise ValueError(f"time_step must be positive, got {self.time_step}")
         if self.message_dim <= 0:
             raise ValueError(f"message_dim must be positive, got {self.message_dim}")
 
@@ -85,6 +97,11 @@ class IPPOHeatKernelRecipe(IPPORecipe):
             out_keys=(AGENTS.message,),
             delta=config.delta,
             p=config.fixed_time,
+            **(
+                {"times": default_times(step=config.time_step)}
+                if config.weighting == "heat"
+                else {}
+            ),
         )
         head: torch.nn.Module = MLP(
             in_features=config.message_dim,

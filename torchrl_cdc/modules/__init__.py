@@ -11,6 +11,7 @@ from torchrl_cdc.modules.critic import (
 from torchrl_cdc.modules.graph_builder import GraphBuilder, PairwiseGraph
 from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
+    DEFAULT_TIME_STEP,
     default_times,
     fixed_time_heat_kernel,
     normalized_laplacian,
@@ -20,6 +21,7 @@ from torchrl_cdc.modules.policy_head import PolicyHead
 
 __all__ = [
     "DEFAULT_DELTA",
+    "DEFAULT_TIME_STEP",
     "WEIGHTINGS",
     "HeatKernelAttention",
     "MessageWeighting",

@@ -69,7 +69,7 @@ class MessageWeighting(nn.Module):
 
     Keyword Args:
         delta: threshold of Eq. 5 (``"heat"``).
-        times: 1-D grid of diffusion times (``"heat"``); defaults to 0.05, 0.10, ..., 15.0.
+        times: 1-D grid of diffusion times (``"heat"``); defaults to 0.2, 0.4, ..., 60.0.
         p: diffusion time (``"heat_fixed"``).
         k: number of neighbours (``"knn"``).
         check_values: check that the strengths are finite, non-negative and symmetric, and raise

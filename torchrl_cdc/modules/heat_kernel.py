@@ -62,6 +62,7 @@ from torch import Tensor
 
 __all__ = [
     "DEFAULT_DELTA",
+    "DEFAULT_TIME_STEP",
     "default_times",
     "fixed_time_heat_kernel",
     "normalized_laplacian",
@@ -70,11 +71,15 @@ __all__ = [
 
 DEFAULT_DELTA = 0.05
 _DEFAULT_NUM_TIMES = 300
-_DEFAULT_TIME_STEP = 0.05
+# The paper gives P but not the grid's spacing. With 0.05 the diagonal of H is "stable" at the
+# first time for every graph (H_uu = 0.95 whatever S is), so the kernel cannot redistribute
+# messages; 0.2 lets the stable time, and with it the self-weight, vary with S
+# (benchmarks/results/heat_kernel_weights.json and connectivity_*.json).
+DEFAULT_TIME_STEP = 0.2
 
 # Pairs of eigenvalues with p_max * |lambda_i - lambda_j| below this use a Taylor series for the
 # divided difference instead of the quotient. Series truncation error ~ x^4 / 120 ~ 4e-14 at the
-# switch; quotient cancellation error ~ eps / |lambda_i - lambda_j| ~ 1e-12 at p_max = 15.
+# switch; quotient cancellation error ~ eps / |lambda_i - lambda_j| ~ 1e-11 at p_max = 60.
 _CLOSE_EIGENVALUES = 1.5e-3
 _SERIES_TERMS = 4
 
@@ -102,12 +107,12 @@ def default_times(
     dtype: torch.dtype = torch.float64,
     device: torch.device | str | None = None,
     *,
-    step: float = _DEFAULT_TIME_STEP,
+    step: float = DEFAULT_TIME_STEP,
     num_times: int = _DEFAULT_NUM_TIMES,
 ) -> Tensor:
     """The uniform diffusion-time grid ``step, 2 step, ..., num_times * step``.
 
-    The default is P = 300 points 0.05, 0.10, ..., 15.0; ``step=1.0`` gives 1, 2, ..., 300.
+    The default is P = 300 points 0.2, 0.4, ..., 60.0; ``step=1.0`` gives 1, 2, ..., 300.
     """
     if not step > 0:
         raise ValueError(f"step must be positive, got {step}")
@@ -457,7 +462,7 @@ def stable_heat_kernel(
         strength: (..., N, N) symmetric, non-negative connectivity strengths, any leading batch
             dimensions.
         times: increasing 1-D grid of diffusion times (P >= 2). Defaults to
-            :func:`default_times`: 0.05, 0.10, ..., 15.0 (P = 300).
+            :func:`default_times`: 0.2, 0.4, ..., 60.0 (P = 300).
         delta: relative-change threshold of Eq. 5.
         mask: optional (..., N) bool, False for absent agents. Absent agents take no part: their
             rows and columns are 0 and the others get what their subgraph alone gives.

@@ -206,9 +206,12 @@ def format_report(report: dict[str, Any], out_dir: Path) -> str:
     return "\n".join(lines)
 
 
-def _new_trainer(
-    args: argparse.Namespace, algorithms: list[str], command: str, **trainer_options: Any
-) -> Trainer:
+def configs_from_flags(algorithms: list[str], argv: list[str]) -> tuple[str, TrainConfig, Any]:
+    """``(algorithm, train_config, algorithm_config)`` that these flags give a new run today."""
+    return _configs(build_parser(algorithms, "").parse_args(argv), algorithms)
+
+
+def _configs(args: argparse.Namespace, algorithms: list[str]) -> tuple[str, TrainConfig, Any]:
     algorithm = getattr(args, "algorithm", None) or algorithms[0]
     spec = ALGORITHMS[algorithm]
     values = dict(PRESETS.get(args.preset, {}) if args.preset else {})
@@ -219,6 +222,14 @@ def _new_trainer(
     train_config.scenario_kwargs = dict(args.scenario_kwarg)
     algo_config = _apply(spec.config_cls, values, spec.config_cls())
     algo_config.validate()
+    return algorithm, train_config, algo_config
+
+
+def _new_trainer(
+    args: argparse.Namespace, algorithms: list[str], command: str, **trainer_options: Any
+) -> Trainer:
+    algorithm, train_config, algo_config = _configs(args, algorithms)
+    spec = ALGORITHMS[algorithm]
     out = args.out or Path("runs") / (
         f"{algorithm}_{train_config.scenario}_N{train_config.n_agents}_s{train_config.seed}"
     )
