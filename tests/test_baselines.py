@@ -72,6 +72,38 @@ def test_time_step_sets_the_actors_search_grid():
         CDCConfig(time_step=0.0).validate()
 
 
+@pytest.mark.parametrize("config_name", ["CDCConfig", "IPPOHeatKernelConfig"])
+def test_the_default_grid_is_0_2_and_a_run_saved_without_one_loads_on_0_05(config_name, tmp_path):
+    """The grid is no module state, so a run saved before ``time_step`` existed (when the grid
+    was 0.05) must get 0.05 back from its configuration, not today's default."""
+    import json
+
+    import torch
+
+    from torchrl_cdc import algorithms
+    from torchrl_cdc.algorithms import IPPOHeatKernelRecipe
+    from torchrl_cdc.envs import make_env
+    from torchrl_cdc.training.run_loader import load_run_configs
+
+    config_cls = getattr(algorithms, config_name)
+    assert config_cls().time_step == 0.2
+    env = make_env("formation", 3, 2, seed=0)
+    if config_cls is algorithms.CDCConfig:
+        policy = algorithms.CDCRecipe(env, config_cls(time_step=0.5)).actor
+    else:
+        policy = IPPOHeatKernelRecipe(env, config_cls(time_step=0.5)).policy
+    grids = [buffer for name, buffer in policy.named_buffers() if name.endswith("times")]
+    assert len(grids) == 1
+    torch.testing.assert_close(grids[0][:2], torch.tensor([0.5, 1.0], dtype=grids[0].dtype))
+    saved = config_cls().to_dict()
+    del saved["time_step"]
+    algorithm = "cdc" if config_cls is algorithms.CDCConfig else "ippo_heat_kernel"
+    (tmp_path / "config.json").write_text(
+        json.dumps({"algorithm": algorithm, "train": {}, "algorithm_config": saved})
+    )
+    assert load_run_configs(tmp_path)[2].time_step == 0.05
+
+
 @pytest.mark.parametrize("algorithm", ["cdc", "maddpg"])
 def test_update_reports_gradient_norms_before_clipping(algorithm):
     import math
