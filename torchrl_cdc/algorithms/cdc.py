@@ -33,7 +33,7 @@ from torchrl_cdc.modules import (
     CDCActor,
     MLPCentralCritic,
     RecurrentCentralCritic,
-    default_times,
+    weighting_kwargs,
 )
 
 CRITICS = ("lstm", "mlp")
@@ -98,11 +98,9 @@ class CDCRecipe(DeterministicActorCriticRecipe):
         observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
         action_spec = env.full_action_spec[AGENTS.action]
         n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
-        attention_kwargs: dict[str, Any] = {}
-        if config.weighting == "heat_fixed":
-            attention_kwargs["p"] = config.fixed_time
-        if config.weighting == "heat":
-            attention_kwargs["times"] = default_times(step=config.time_step)
+        attention_kwargs = weighting_kwargs(
+            config.weighting, time_step=config.time_step, fixed_time=config.fixed_time
+        )
         actor = CDCActor(
             observation_dim,
             action_spec,

@@ -40,7 +40,7 @@ from torchrl_cdc.modules import (
     WEIGHTINGS,
     GraphBuilder,
     HeatKernelAttention,
-    default_times,
+    weighting_kwargs,
 )
 
 
@@ -96,11 +96,8 @@ class IPPOHeatKernelRecipe(IPPORecipe):
             in_keys=(AGENTS.pairwise_message, AGENTS.connectivity),
             out_keys=(AGENTS.message,),
             delta=config.delta,
-            p=config.fixed_time,
-            **(
-                {"times": default_times(step=config.time_step)}
-                if config.weighting == "heat"
-                else {}
+            **weighting_kwargs(
+                config.weighting, time_step=config.time_step, fixed_time=config.fixed_time
             ),
         )
         head: torch.nn.Module = MLP(

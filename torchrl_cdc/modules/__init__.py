@@ -1,7 +1,12 @@
 """Building blocks of CDC: heat kernel, message weighting, graph builder, policy and critics."""
 
 from torchrl_cdc.modules.actor import CDCActor
-from torchrl_cdc.modules.attention import WEIGHTINGS, HeatKernelAttention, MessageWeighting
+from torchrl_cdc.modules.attention import (
+    WEIGHTINGS,
+    HeatKernelAttention,
+    MessageWeighting,
+    weighting_kwargs,
+)
 from torchrl_cdc.modules.critic import (
     MLPCentralCritic,
     MLPQNetwork,
@@ -29,6 +34,7 @@ __all__ = [
     "fixed_time_heat_kernel",
     "normalized_laplacian",
     "stable_heat_kernel",
+    "weighting_kwargs",
     "CDCActor",
     "GraphBuilder",
     "PairwiseGraph",

@@ -43,13 +43,26 @@ from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
     _as_times,
     check_strength,
+    default_times,
     fixed_time_heat_kernel,
     stable_heat_kernel,
 )
 
-__all__ = ["WEIGHTINGS", "HeatKernelAttention", "MessageWeighting"]
+__all__ = ["WEIGHTINGS", "HeatKernelAttention", "MessageWeighting", "weighting_kwargs"]
 
 WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
+
+
+def weighting_kwargs(weighting: str, *, time_step: float, fixed_time: float) -> dict:
+    """The keyword arguments a recipe's ``time_step`` and ``fixed_time`` settings give
+    :class:`MessageWeighting` for ``weighting``: the stable-time grid for ``"heat"``, the
+    diffusion time for ``"heat_fixed"``, nothing for the rest."""
+    if weighting == "heat":
+        return {"times": default_times(step=time_step)}
+    if weighting == "heat_fixed":
+        return {"p": fixed_time}
+    return {}
+
 
 DEFAULT_IN_KEYS: tuple[NestedKey, NestedKey] = (
     AGENTS.pairwise_message,
