@@ -4,9 +4,13 @@ Runs the real trainer (collector, replay buffer, one update of 1024 per 100 fram
 target updates) for a short budget after a small warm-up, for each team size, several times,
 and writes the medians to ``benchmarks/results/train_throughput.json``. Both CDC and its
 in-run reference, MADDPG, collect as CDC's training does by default (``CDCRecipe.train_defaults``:
-100 envs x 1 step between updates) unless ``--steps-per-batch`` says otherwise.
+100 envs x 1 step between updates) unless ``--steps-per-batch`` says otherwise. The headline is
+CDC at the first of ``--precisions`` (float32, the default); each further precision (e.g.
+``bfloat16``: updates under autocast, ``TrainConfig.precision``) is measured interleaved with it
+and recorded with its ratio to the headline.
 
     python benchmarks/train_throughput.py [--n-agents 4 10] [--frames 30000] [--repeats 3]
+        [--precisions float32 bfloat16]
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from torchrl_cdc.algorithms import (  # noqa: E402
     OffPolicySchedule,
 )
 from torchrl_cdc.training import TrainConfig, Trainer  # noqa: E402
+from torchrl_cdc.training.config import PRECISIONS  # noqa: E402
 
 TARGET_FPS = {4: 2_500, 10: 1_000}
 NUM_ENVS = 100
@@ -42,6 +47,7 @@ def measure(
     weighting: str,
     steps_per_batch: int,
     algorithm: str = "cdc",
+    precision: str = "float32",
 ) -> float:
     config = TrainConfig(
         scenario=scenario,
@@ -56,6 +62,7 @@ def measure(
         save_buffer=False,
         progress_bar=False,
         device=device,
+        precision=precision,
     )
     schedule = OffPolicySchedule(warmup_frames=2_000)
     if algorithm == "cdc":
@@ -85,17 +92,22 @@ def main() -> None:
     parser.add_argument(
         "--steps-per-batch", type=int, default=CDCRecipe.train_defaults["steps_per_batch"]
     )
+    parser.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=["float32"])
     parser.add_argument("--output", default="train_throughput.json")
     args = parser.parse_args()
     setting = (args.device, args.scenario, args.weighting, args.steps_per_batch)
     rows = {}
     for n_agents in args.n_agents:
-        runs, reference = [], []
-        # Interleaved so both see the same background load; MADDPG (same trainer and schedule,
-        # no communication) is the in-run reference.
+        headline, *others = args.precisions
+        by_precision: dict[str, list[float]] = {precision: [] for precision in args.precisions}
+        reference = []
+        # Interleaved so all see the same background load; MADDPG (same trainer and schedule,
+        # no communication, float32) is the in-run reference.
         for _ in range(args.repeats):
-            runs.append(measure(n_agents, args.frames, *setting))
+            for precision, runs in by_precision.items():
+                runs.append(measure(n_agents, args.frames, *setting, precision=precision))
             reference.append(measure(n_agents, args.frames, *setting, algorithm="maddpg"))
+        runs = by_precision[headline]
         median = statistics.median(runs)
         rows[f"N={n_agents}"] = {
             "n_agents": n_agents,
@@ -106,7 +118,17 @@ def main() -> None:
             "paper_budget_minutes_at_median": round(2_500_000 / median / 60, 1),
             "target_frames_per_second": TARGET_FPS.get(n_agents),
             "meets_target": median >= TARGET_FPS[n_agents] if n_agents in TARGET_FPS else None,
+            "precision": headline,
         }
+        for precision in others:
+            other = statistics.median(by_precision[precision])
+            rows[f"N={n_agents}"][precision] = {
+                "median_frames_per_second": other,
+                "runs_frames_per_second": by_precision[precision],
+                f"ratio_to_{headline}": round(other / median, 3),
+                "meets_target": other >= TARGET_FPS[n_agents] if n_agents in TARGET_FPS else None,
+            }
+            print(f"N={n_agents:>2}: CDC {precision} median {other:8.1f} frames/s")
         print(
             f"N={n_agents:>2}: CDC median {median:8.1f} frames/s  runs {runs}; "
             f"MADDPG reference {statistics.median(reference):8.1f}"

@@ -12,8 +12,10 @@ from torchrl_cdc.modules import (
     CDCActor,
     GraphBuilder,
     MLPCentralCritic,
+    PairwiseGraph,
     PolicyHead,
     RecurrentCentralCritic,
+    RecurrentQNetwork,
 )
 
 OBS_DIM = 6
@@ -240,3 +242,19 @@ def test_recurrent_critic_encoder_and_head_options(input_encoder, head_sizes):
     assert value.shape == (3, 4, 1)
     value.sum().backward()
     assert all(p.grad is not None for p in critic.parameters())
+
+
+def test_q_and_strengths_stay_float32_under_bfloat16_autocast():
+    torch.manual_seed(0)
+    critic = RecurrentQNetwork(8, 2)
+    graph = PairwiseGraph(8)
+    observation, action = torch.randn(16, 4, 8), torch.rand(16, 4, 2)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        value = critic(observation, action)
+        messages, strength = graph(observation)
+    assert messages.dtype == torch.bfloat16  # the rest of the update does run in bfloat16
+    assert value.dtype == strength.dtype == torch.float32
+    exact_value = critic(observation, action)
+    _, exact_strength = graph(observation)
+    assert torch.allclose(value, exact_value, atol=0.05)
+    assert torch.allclose(strength, exact_strength, atol=0.02)

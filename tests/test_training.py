@@ -45,6 +45,38 @@ def test_tiny_run_writes_every_output(tmp_path, scenario):
     assert config["code_version"]["commit"]
 
 
+def test_bfloat16_updates_train_float32_parameters(tmp_path, monkeypatch):
+    from torchrl_cdc.algorithms.base import OffPolicyRecipe
+
+    seen = []
+    update = OffPolicyRecipe.learn
+
+    def recording_learn(self, batch):
+        seen.append(torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu"))
+        return update(self, batch)
+
+    monkeypatch.setattr(OffPolicyRecipe, "learn", recording_learn)
+    out = tmp_path / "bf16"
+    cli.main(["cdc"], "test", tiny(out, "--precision", "bfloat16"))
+    assert seen and all(dtype == torch.bfloat16 for dtype in seen)
+    config = json.loads((out / "config.json").read_text())
+    assert config["train"]["precision"] == "bfloat16"
+    state = load_checkpoint(out / "checkpoints" / "last.pt")
+    tensors = [v for v in _tensors(state) if v.is_floating_point()]
+    assert tensors and all(t.dtype in (torch.float32, torch.float64) for t in tensors)
+
+
+def _tensors(value):
+    if isinstance(value, torch.Tensor):
+        yield value
+    elif isinstance(value, dict):
+        for item in value.values():
+            yield from _tensors(item)
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            yield from _tensors(item)
+
+
 def test_discrete_actions_run(tmp_path):
     out = tmp_path / "discrete"
     cli.main(["cdc"], "test", tiny(out, "--actions", "discrete"))
@@ -157,6 +189,7 @@ def test_existing_run_is_not_overwritten(tmp_path):
         (["--weighting", "telepathy"], "weighting"),
         (["--delta", "2"], "delta"),
         (["--logger", "paper"], "logger"),
+        (["--precision", "float16"], "precision"),
         (["--hidden-sizes", "64,x"], "comma-separated"),
         (["--resume", "/nonexistent/run"], "config.json"),
     ],

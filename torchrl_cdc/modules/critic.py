@@ -26,6 +26,7 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.modules.precision import in_float32
 
 
 class RecurrentQNetwork(nn.Module):
@@ -62,7 +63,7 @@ class RecurrentQNetwork(nn.Module):
         if self.shuffle_agents and self.training:
             sequence = sequence[:, torch.randperm(n_agents, device=sequence.device)]
         _, (last_hidden, _) = self.lstm(sequence)
-        value = self.head(last_hidden[-1]).reshape(*batch_shape, 1, 1)
+        value = in_float32(self.head, last_hidden[-1]).reshape(*batch_shape, 1, 1)
         return value.expand(*batch_shape, n_agents, 1)
 
 

@@ -31,6 +31,7 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.modules.precision import in_float32
 
 
 class PairwiseGraph(nn.Module):
@@ -124,10 +125,10 @@ class PairwiseGraph(nn.Module):
         flat_position = position.reshape(-1)
         messages = pair_messages.index_select(-2, flat_position).unflatten(-2, (n_agents, n_agents))
         if self.self_loops:
-            pair_strength = torch.sigmoid(self.strength_net(pair_messages)).squeeze(-1)
+            pair_strength = torch.sigmoid(in_float32(self.strength_net, pair_messages)).squeeze(-1)
         else:
             off_strength = torch.sigmoid(
-                self.strength_net(pair_messages.index_select(-2, off_diagonal))
+                in_float32(self.strength_net, pair_messages.index_select(-2, off_diagonal))
             ).squeeze(-1)
             # A zero column appended at the end stands for every diagonal pair.
             padded = torch.cat(
@@ -145,7 +146,7 @@ class PairwiseGraph(nn.Module):
             + self.sender_layer(observation).unsqueeze(-3)
         )
         messages = self.message_net(hidden)
-        directed_strength = torch.sigmoid(self.strength_net(messages)).squeeze(-1)
+        directed_strength = torch.sigmoid(in_float32(self.strength_net, messages)).squeeze(-1)
         strength = 0.5 * (directed_strength + directed_strength.transpose(-1, -2))
         if not self.self_loops:
             strength = strength * (1 - torch.eye(strength.shape[-1], device=strength.device))

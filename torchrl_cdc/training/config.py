@@ -12,6 +12,7 @@ if TYPE_CHECKING:
 
 LOGGERS = ("csv", "wandb", "tensorboard", "none")
 COLLECTORS = ("single", "multisync")
+PRECISIONS = ("float32", "bfloat16")
 DEFAULT_STEPS_PER_BATCH = 10
 
 
@@ -35,6 +36,9 @@ class TrainConfig:
     continuous_actions: bool = True
     max_steps: int | None = None
     device: str = "cpu"
+    # "bfloat16" runs the updates under torch.autocast (parameters, optimiser state, collection
+    # and evaluation stay float32). It pays only where the device multiplies bfloat16 natively.
+    precision: str = "float32"
     collector: str = "single"
     collector_workers: int = 2
     eval_every: int = 100_000
@@ -98,6 +102,8 @@ class TrainConfig:
             raise ValueError("eval_episodes and final_eval_episodes must be positive")
         if self.logger not in LOGGERS:
             raise ValueError(f"logger must be one of {LOGGERS}, got {self.logger!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.collector not in COLLECTORS:
             raise ValueError(f"collector must be one of {COLLECTORS}, got {self.collector!r}")
         if not self.checkpoint_every_seconds > 0:

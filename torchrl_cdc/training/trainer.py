@@ -268,13 +268,21 @@ class Trainer:
 
         return tqdm(total=self.config.frames, initial=self.frames_done, unit="frames")
 
+    def _update_precision(self) -> torch.autocast:
+        return torch.autocast(
+            torch.device(self.config.device).type,
+            dtype=torch.bfloat16,
+            enabled=self.config.precision == "bfloat16",
+        )
+
     def _learn(
         self, batch: TensorDictBase, collector: Collector | MultiSyncCollector
     ) -> dict[str, float]:
         """One update of the recipe on a collected batch, and the collector's weights after it."""
         frames = batch.numel()
         try:
-            info = self.recipe.learn(batch)
+            with self._update_precision():
+                info = self.recipe.learn(batch)
         except NonFiniteLossError as error:
             raise NonFiniteLossError(
                 f"training stopped at frame {self.frames_done + frames:,}: {error}. "
