@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import shlex
 import statistics
 from collections import defaultdict
@@ -193,8 +194,9 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
                 ours["metrics"]["success"]["mean"] > rivals["metrics"]["success"]["mean"]
                 for ours, rivals in zip(mine, theirs)
             )
-            reward_gap = mean_of(mine, "reward") - mean_of(theirs, "reward")
-            reward_word = "ahead" if reward_gap > 0 else "behind" if reward_gap < 0 else "level"
+            reward_word = compare_means(
+                metric_values(mine, "reward"), metric_values(theirs, "reward")
+            )
             lines.append(
                 f"  - heat kernel ahead of {rival} (success, seeds {sorted(seeds)}): {word}; "
                 f"cdc {mean_std(metric_values(mine, 'success'))}, "
@@ -206,6 +208,16 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
         if not_run:
             lines.append(f"  - heat kernel ahead of {', '.join(not_run)}: no run yet.")
     return lines + [""]
+
+
+def compare_means(mine: list[float], theirs: list[float]) -> str:
+    """ "ahead", "behind", or "level" when the gap of the means is within one standard error of
+    their difference over seeds (so a 0.02 gap between seeds spread by 0.3 is not a lead)."""
+    gap = statistics.fmean(mine) - statistics.fmean(theirs)
+    variance = sum(statistics.variance(v) / len(v) for v in (mine, theirs) if len(v) > 1)
+    if abs(gap) <= math.sqrt(variance):
+        return "level (within one standard error)" if variance else "level"
+    return "ahead" if gap > 0 else "behind"
 
 
 def verdict(holds: bool, complete: bool) -> str:

@@ -136,10 +136,17 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
 
     # One seed decides the mean, and the reward points the other way: both are said.
     softmax = [record("cdc-softmax", 0, 1.0), record("cdc-softmax", 1, 0.0)]
-    softmax[0]["metrics"]["reward"]["mean"] = -4.0
+    softmax[0]["metrics"]["reward"]["mean"] = -3.0
+    softmax[1]["metrics"]["reward"]["mean"] = -4.0
     lines = write_records(tmp_path, [*cdc, *softmax])
     rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0, 1])")
     assert "holds (provisional);" in rival and "ahead on 1 of 2 seeds; on reward behind" in rival
+    # A gap within one standard error of the difference over seeds is no lead either way.
+    softmax[0]["metrics"]["reward"]["mean"] = -4.0
+    softmax[1]["metrics"]["reward"]["mean"] = -6.0
+    lines = write_records(tmp_path, [*cdc, *softmax])
+    rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0, 1])")
+    assert "on reward level (within one standard error)" in rival
     assert "- line, N = 4: no CDC run yet." in lines
 
 
