@@ -2,9 +2,11 @@
 
 Fills a replay buffer with real Formation transitions, then profiles ``recipe.update`` (one
 gradient step of the paper's batch of 1024, target update included) and writes the top
-operators and the mean wall time per update to ``benchmarks/results/profile_update_N<n>.json``.
+operators and the mean wall time per update to ``benchmarks/results/profile_update_N<n>.json``
+(``profile_update_N<n>_bfloat16.json`` with ``--precision bfloat16``: the update under autocast,
+as ``TrainConfig.precision`` runs it).
 
-    python benchmarks/profile_update.py --n-agents 4 10
+    python benchmarks/profile_update.py --n-agents 4 10 [--precision bfloat16]
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from common import write_result  # noqa: E402
 from torchrl_cdc.algorithms import CDCConfig, CDCRecipe  # noqa: E402
 from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
 from torchrl_cdc.envs import make_env  # noqa: E402
+from torchrl_cdc.training.config import PRECISIONS  # noqa: E402
 
 
 def filled_recipe(n_agents: int, scenario: str) -> CDCRecipe:
@@ -41,35 +44,21 @@ def main() -> None:
     parser.add_argument("--scenario", default="formation")
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--top", type=int, default=20)
+    parser.add_argument("--precision", choices=PRECISIONS, default="float32")
     args = parser.parse_args()
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.precision == "bfloat16")
+    suffix = "" if args.precision == "float32" else f"_{args.precision}"
     for n_agents in args.n_agents:
         recipe = filled_recipe(n_agents, args.scenario)
-        for _ in range(3):  # warm-up: allocator, oneDNN primitives
-            recipe.update(recipe.replay_buffer.sample())
-        start = time.perf_counter()
-        for _ in range(args.updates):
-            recipe.update(recipe.replay_buffer.sample())
-        per_update_ms = (time.perf_counter() - start) * 1000 / args.updates
-        with profile() as profiler:
-            for _ in range(args.updates):
-                recipe.update(recipe.replay_buffer.sample())
-        events = sorted(profiler.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
-        total = sum(e.self_cpu_time_total for e in events)
-        top = [
-            {
-                "op": event.key,
-                "self_cpu_ms_per_update": round(event.self_cpu_time_total / 1000 / args.updates, 3),
-                "self_cpu_share": round(event.self_cpu_time_total / total, 4),
-                "calls_per_update": event.count / args.updates,
-            }
-            for event in events[: args.top]
-        ]
+        with autocast:
+            per_update_ms, top = profile_updates(recipe, args.updates, args.top)
         path = write_result(
-            f"profile_update_N{n_agents}.json",
+            f"profile_update_N{n_agents}{suffix}.json",
             {
                 "scenario": args.scenario,
                 "n_agents": n_agents,
                 "batch_size": recipe.schedule.batch_size,
+                "precision": args.precision,
                 "updates": args.updates,
                 "wall_ms_per_update": round(per_update_ms, 2),
                 "top_ops_by_self_cpu": top,
@@ -78,6 +67,31 @@ def main() -> None:
         print(f"N={n_agents}: {per_update_ms:.1f} ms per update; wrote {path}")
         for row in top[:10]:
             print(f"  {row['self_cpu_share']:6.1%}  {row['op']}")
+
+
+def profile_updates(recipe: CDCRecipe, updates: int, top: int) -> tuple[float, list[dict]]:
+    """Mean wall ms of one update, then the top operators of ``updates`` profiled ones."""
+    for _ in range(3):  # warm-up: allocator, oneDNN primitives
+        recipe.update(recipe.replay_buffer.sample())
+    start = time.perf_counter()
+    for _ in range(updates):
+        recipe.update(recipe.replay_buffer.sample())
+    per_update_ms = (time.perf_counter() - start) * 1000 / updates
+    with profile() as profiler:
+        for _ in range(updates):
+            recipe.update(recipe.replay_buffer.sample())
+    events = sorted(profiler.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events)
+    rows = [
+        {
+            "op": event.key,
+            "self_cpu_ms_per_update": round(event.self_cpu_time_total / 1000 / updates, 3),
+            "self_cpu_share": round(event.self_cpu_time_total / total, 4),
+            "calls_per_update": event.count / updates,
+        }
+        for event in events[:top]
+    ]
+    return per_update_ms, rows
 
 
 if __name__ == "__main__":
