@@ -61,7 +61,11 @@ CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc-no-grad-clip": ("e", "no gradient clip"),
     "cdc-no-action-penalty": ("e", "no action penalty"),
     "cdc-sigma-anneal0.1": ("e", "exploration noise 0.3 annealed to 0.1 over the first 1M frames"),
-    "cdc-terminate-on-success": ("f", "episodes end on success"),
+    "cdc-terminate-on-success": (
+        "f",
+        "episodes end on success, as in the reference simple_line (its reward counts only the "
+        "steps before success, so compare success)",
+    ),
     "cdc-directed": (
         "f",
         "directed messages, c_uv != c_vu (Line's trained teams circulate through the slots; "
@@ -151,14 +155,14 @@ def screen_records() -> list[tuple[dict, Path]]:
     return pairs
 
 
-def eval_reward_at(curves_csv: Path, frames: int) -> float | None:
-    """The greedy evaluation reward logged at ``frames`` (``None`` if the run stopped earlier
-    or its curves were not copied here)."""
+def eval_reward_at(curves_csv: Path, frames: int, metric: str = "reward") -> float | None:
+    """The greedy evaluation ``metric`` logged at ``frames`` (``None`` if the run stopped
+    earlier or its curves were not copied here)."""
     if not curves_csv.is_file():
         return None
     for row in read_curves(curves_csv):
-        if row["phase"] == "eval" and int(row["frames"]) == frames and row.get("eval/reward"):
-            return float(row["eval/reward"])
+        if row["phase"] == "eval" and int(row["frames"]) == frames and row.get(f"eval/{metric}"):
+            return float(row[f"eval/{metric}"])
     return None
 
 
@@ -181,6 +185,9 @@ def screen_rows(records: list[tuple[dict, Path]], seeds: tuple[int, ...]) -> lis
             curves = [runs[seed] for seed in row["seeds"]]
             for frames in READ_AT:
                 row[f"reward_at_{frames}"] = [eval_reward_at(path, frames) for path in curves]
+            row["success_at_1500000"] = [
+                eval_reward_at(path, READ_AT[-1], "success") for path in curves
+            ]
             row["escape_frames"] = [
                 escape_frame(path, PLATEAU_THRESHOLD[scenario]) if path.is_file() else None
                 for path in curves
@@ -189,12 +196,12 @@ def screen_rows(records: list[tuple[dict, Path]], seeds: tuple[int, ...]) -> lis
     return rows
 
 
-def _fmt_values(values: list) -> str:
+def _fmt_values(values: list, digits: int = 1) -> str:
     present = [v for v in values if v is not None]
     if not present:
         return "–"
     mean = statistics.fmean(present)
-    each = ", ".join("–" if v is None else f"{v:.1f}" for v in values)
+    each = ", ".join("–" if v is None else f"{v:.{digits}f}" for v in values)
     return f"{mean:.2f} ({each})"
 
 
@@ -207,8 +214,9 @@ def markdown(rows: list[dict]) -> str:
         "# Learning-efficiency screen (Formation and Line, N = 4)",
         "",
         f"Written by `python benchmarks/screen.py`. Greedy evaluation reward (mean over seeds, "
-        f"then each seed) at 1M and 1.5M frames and the first evaluation above "
-        f"{PLATEAU_THRESHOLD['formation']} (plateau escape). Seeds {list(SCREEN_SEEDS)}; each "
+        f"then each seed) at 1M and 1.5M frames, the first evaluation above "
+        f"{PLATEAU_THRESHOLD['formation']} (plateau escape) and the success of the 1.5M "
+        "evaluation (50 episodes). Seeds {list(SCREEN_SEEDS)}; each "
         "row but `cdc-paper-shapes` changes one thing from the defaults (`cdc`). Why the "
         "failing runs miss success (shape or spacing): [shortfall.md](shortfall.md).",
         "",
@@ -220,14 +228,16 @@ def markdown(rows: list[dict]) -> str:
         lines += [
             f"## {scenario.capitalize()}",
             "",
-            "| group | variant | change | seeds | reward at 1M | reward at 1.5M | escape |",
-            "|---|---|---|---|---|---|---|",
+            "| group | variant | change | seeds | reward at 1M | reward at 1.5M | escape "
+            "| success at 1.5M |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for row in chosen:
             lines.append(
                 f"| {row['group']} | `{row['variant']}` | {row['change']} | "
                 f"{', '.join(map(str, row['seeds']))} | {_fmt_values(row['reward_at_1000000'])} | "
-                f"{_fmt_values(row['reward_at_1500000'])} | {_fmt_frames(row['escape_frames'])} |"
+                f"{_fmt_values(row['reward_at_1500000'])} | {_fmt_frames(row['escape_frames'])} | "
+                f"{_fmt_values(row['success_at_1500000'], digits=2)} |"
             )
         lines.append("")
     not_run = {
