@@ -6,7 +6,6 @@ existence, shapes and finite values (not for quality: the policies are barely tr
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import re
@@ -15,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 from PIL import Image
+from scripts import load_script
 
 from torchrl_cdc.algorithms import IPPOHeatKernelConfig, IPPOHeatKernelRecipe
 from torchrl_cdc.analysis import (
@@ -46,14 +46,6 @@ TINY = [
     "--logger",
     "none",
 ]
-
-
-def load_script(relative: str):
-    path = ROOT / relative
-    spec = importlib.util.spec_from_file_location(path.stem + "_script", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")

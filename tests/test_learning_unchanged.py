@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import pytest
-from test_plateau_escape import ROOT, write_curves
-
-
-def load_script():
-    path = ROOT / "benchmarks" / "learning_unchanged.py"
-    spec = importlib.util.spec_from_file_location("learning_unchanged", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from scripts import load_script
+from test_plateau_escape import write_curves
 
 
 def test_a_change_is_judged_against_the_gaps_between_seeds(tmp_path):
-    script = load_script()
+    script = load_script("benchmarks/learning_unchanged.py")
     frames = [100_000, 200_000, 300_000, 1_100_000]
     write_curves(tmp_path / "seed0", list(zip(frames, [-20.0, -10.0, -5.0, 0.0])))
     write_curves(tmp_path / "seed1", list(zip(frames, [-21.0, -12.0, -5.0, 0.0])))

@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
+
+from scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def load_script():
-    path = ROOT / "benchmarks" / "plateau_escape.py"
-    spec = importlib.util.spec_from_file_location("plateau_escape", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def load_plateau_escape():
+    return load_script("benchmarks/plateau_escape.py")
 
 
 def write_curves(path: Path, evals: list[tuple[int, float]]) -> None:
@@ -43,7 +40,7 @@ def record(variant: str, seed: int, **extra) -> dict:
 
 
 def test_escape_frames_per_variant(tmp_path):
-    script = load_script()
+    script = load_plateau_escape()
     write_curves(tmp_path / "cdc_formation_N4_s0", [(100, -17.0), (200, -11.0), (300, -16.0)])
     write_curves(tmp_path / "cdc_formation_N4_s1", [(100, -12.0), (200, -13.0)])
     write_curves(tmp_path / "cdc_formation_N4_s2", [(100, -9.0)])

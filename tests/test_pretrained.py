@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from scripts import load_script
 
 import torchrl_cdc.pretrained as pretrained
 from torchrl_cdc.training import cli
@@ -17,20 +17,13 @@ from torchrl_cdc.training.checkpoint import load_checkpoint
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def load_script(folder: str, name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / folder / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypatch, capsys):
     run = tmp_path / "run"
     cli.main(["cdc"], "test", ["--preset", "tiny", "--out", str(run), "--eval-every", "1500"])
     shipped = tmp_path / "pretrained"
     shipped.mkdir()
     monkeypatch.setattr(pretrained, "PRETRAINED_DIR", shipped)
-    exporter = load_script("benchmarks", "export_pretrained")
+    exporter = load_script("benchmarks/export_pretrained.py")
     monkeypatch.setattr(exporter, "PRETRAINED_DIR", shipped)
     folder = exporter.export(run, "tiny_formation")
     assert pretrained.available() == ["tiny_formation"]
@@ -47,7 +40,7 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
 
     sys.path.insert(0, str(ROOT / "examples"))
     try:
-        evaluate = load_script("examples", "evaluate")
+        evaluate = load_script("examples/evaluate.py")
     finally:
         sys.path.pop(0)
     monkeypatch.setattr(evaluate, "pretrained_run_dir", pretrained.pretrained_run_dir)

@@ -3,28 +3,23 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import signal
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
 import ray
+from scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--preset", "tiny"]
 
 
 def load(name: str):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(f"benchmarks/{name}.py")
 
 
 @pytest.fixture(scope="module")
