@@ -258,3 +258,9 @@ def test_q_and_strengths_stay_float32_under_bfloat16_autocast():
     _, exact_strength = graph(observation)
     assert torch.allclose(value, exact_value, atol=0.05)
     assert torch.allclose(strength, exact_strength, atol=0.02)
+
+
+def test_float32_islands_leave_a_float64_module_in_float64():
+    critic = RecurrentQNetwork(8, 2).double()
+    value = critic(torch.randn(3, 4, 8, dtype=torch.float64), torch.rand(3, 4, 2))
+    assert value.dtype == torch.float64

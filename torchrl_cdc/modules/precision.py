@@ -14,7 +14,10 @@ from torch import Tensor, nn
 
 
 def in_float32(module: nn.Module, inputs: Tensor) -> Tensor:
-    """``module(inputs)`` in float32, with autocast disabled around it."""
+    """``module(inputs)`` in float32 with autocast disabled around it; outside autocast, plain
+    ``module(inputs)`` (so a float64 module keeps float64)."""
+    if not torch.is_autocast_enabled(inputs.device.type):
+        return module(inputs)
     with torch.autocast(inputs.device.type, enabled=False):
         return module(inputs.float())
 
