@@ -216,7 +216,7 @@ def markdown(rows: list[dict]) -> str:
         f"Written by `python benchmarks/screen.py`. Greedy evaluation reward (mean over seeds, "
         f"then each seed) at 1M and 1.5M frames, the first evaluation above "
         f"{PLATEAU_THRESHOLD['formation']} (plateau escape) and the success of the 1.5M "
-        "evaluation (50 episodes). Seeds {list(SCREEN_SEEDS)}; each "
+        f"evaluation (50 episodes). Seeds {list(SCREEN_SEEDS)}; each "
         "row but `cdc-paper-shapes` changes one thing from the defaults (`cdc`). Why the "
         "failing runs miss success (shape or spacing): [shortfall.md](shortfall.md).",
         "",
