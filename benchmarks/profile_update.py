@@ -26,7 +26,7 @@ from common import write_result  # noqa: E402
 from torchrl_cdc.algorithms import CDCConfig, CDCRecipe  # noqa: E402
 from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
 from torchrl_cdc.envs import make_env  # noqa: E402
-from torchrl_cdc.training.config import PRECISIONS  # noqa: E402
+from torchrl_cdc.training.config import PRECISIONS, update_autocast  # noqa: E402
 
 
 def filled_recipe(n_agents: int, scenario: str) -> CDCRecipe:
@@ -46,11 +46,10 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=20)
     parser.add_argument("--precision", choices=PRECISIONS, default="float32")
     args = parser.parse_args()
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.precision == "bfloat16")
     suffix = "" if args.precision == "float32" else f"_{args.precision}"
     for n_agents in args.n_agents:
         recipe = filled_recipe(n_agents, args.scenario)
-        with autocast:
+        with update_autocast(args.precision, "cpu"):
             per_update_ms, top = profile_updates(recipe, args.updates, args.top)
         path = write_result(
             f"profile_update_N{n_agents}{suffix}.json",

@@ -7,12 +7,23 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
+import torch
+
 if TYPE_CHECKING:
     from torchrl.envs import EnvBase
 
 LOGGERS = ("csv", "wandb", "tensorboard", "none")
 COLLECTORS = ("single", "multisync")
 PRECISIONS = ("float32", "bfloat16")
+
+
+def update_autocast(precision: str, device: str) -> torch.autocast:
+    """The autocast context a recipe's updates run under for ``TrainConfig.precision``."""
+    return torch.autocast(
+        torch.device(device).type, dtype=torch.bfloat16, enabled=precision == "bfloat16"
+    )
+
+
 DEFAULT_STEPS_PER_BATCH = 10
 
 

@@ -54,7 +54,7 @@ from torchrl_cdc.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cdc.training.config import TrainConfig
+from torchrl_cdc.training.config import TrainConfig, update_autocast
 from torchrl_cdc.training.loggers import CurveWriter, make_logger, truncate_logs
 from torchrl_cdc.training.plotting import plot_learning_curve
 
@@ -268,20 +268,13 @@ class Trainer:
 
         return tqdm(total=self.config.frames, initial=self.frames_done, unit="frames")
 
-    def _update_precision(self) -> torch.autocast:
-        return torch.autocast(
-            torch.device(self.config.device).type,
-            dtype=torch.bfloat16,
-            enabled=self.config.precision == "bfloat16",
-        )
-
     def _learn(
         self, batch: TensorDictBase, collector: Collector | MultiSyncCollector
     ) -> dict[str, float]:
         """One update of the recipe on a collected batch, and the collector's weights after it."""
         frames = batch.numel()
         try:
-            with self._update_precision():
+            with update_autocast(self.config.precision, self.config.device):
                 info = self.recipe.learn(batch)
         except NonFiniteLossError as error:
             raise NonFiniteLossError(
