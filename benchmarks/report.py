@@ -146,6 +146,8 @@ HEAT_KERNEL_RIVALS = {
     ("formation", 4): ("cdc-mean", "cdc-softmax", "cdc-knn", "cdc-mlp-critic"),
     ("line", 4): ("cdc-mean",),
 }
+# Issue 21: with 10 agents a global average can no longer see everyone usefully.
+SCALABLE_RIVALS = {("formation", 10): ("cdc-mean", "cdc-softmax")}
 
 
 def on_shared_seeds(first: list[dict], second: list[dict]) -> tuple[list, list, set[int]]:
@@ -177,36 +179,56 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
             f"- {task}, N = {n_agents}, success ≥ {mean_target} on average and ≥ {seed_floor} "
             f"on every seed: {word}; {describe(cdc, 'success')} (seeds: {each})."
         )
-        not_run = []
-        for rival in HEAT_KERNEL_RIVALS[(task, n_agents)]:
-            mine, theirs, seeds = on_shared_seeds(cdc, runs.get((task, n_agents, rival), []))
-            if not seeds:
-                not_run.append(rival)
-                continue
-            ahead = mean_of(mine, "success") > mean_of(theirs, "success")
-            word = "holds" if ahead else "does not hold"
-            if len(seeds) < PROTOCOL_SEEDS:
-                word += " (provisional)"
-            # The verdict is the issue's (mean success); the seeds and the reward beside it
-            # show when one seed decides it or the reward disagrees.
-            mine, theirs = (sorted(group, key=lambda run: run["seed"]) for group in (mine, theirs))
-            seed_wins = sum(
-                ours["metrics"]["success"]["mean"] > rivals["metrics"]["success"]["mean"]
-                for ours, rivals in zip(mine, theirs)
-            )
-            reward_word = compare_means(
-                metric_values(mine, "reward"), metric_values(theirs, "reward")
-            )
-            lines.append(
-                f"  - heat kernel ahead of {rival} (success, seeds {sorted(seeds)}): {word}; "
-                f"cdc {mean_std(metric_values(mine, 'success'))}, "
-                f"{rival} {mean_std(metric_values(theirs, 'success'))}; ahead on "
-                f"{seed_wins} of {len(seeds)} seeds; on reward {reward_word} "
-                f"(cdc {mean_std(metric_values(mine, 'reward'))}, "
-                f"{rival} {mean_std(metric_values(theirs, 'reward'))})."
-            )
-        if not_run:
-            lines.append(f"  - heat kernel ahead of {', '.join(not_run)}: no run yet.")
+        lines += rival_lines(cdc, runs, task, n_agents, HEAT_KERNEL_RIVALS[(task, n_agents)])
+    return lines + [""]
+
+
+def rival_lines(
+    cdc: list[dict], runs: dict, task: str, n_agents: int, rivals: tuple[str, ...]
+) -> list[str]:
+    """The heat kernel (``cdc``) against each rival weighting on the seeds both have run."""
+    lines, not_run = [], []
+    for rival in rivals:
+        mine, theirs, seeds = on_shared_seeds(cdc, runs.get((task, n_agents, rival), []))
+        if not seeds:
+            not_run.append(rival)
+            continue
+        ahead = mean_of(mine, "success") > mean_of(theirs, "success")
+        word = "holds" if ahead else "does not hold"
+        if len(seeds) < PROTOCOL_SEEDS:
+            word += " (provisional)"
+        # The verdict is the issue's (mean success); the seeds and the reward beside it
+        # show when one seed decides it or the reward disagrees.
+        mine, theirs = (sorted(group, key=lambda run: run["seed"]) for group in (mine, theirs))
+        seed_wins = sum(
+            ours["metrics"]["success"]["mean"] > other["metrics"]["success"]["mean"]
+            for ours, other in zip(mine, theirs)
+        )
+        reward_word = compare_means(metric_values(mine, "reward"), metric_values(theirs, "reward"))
+        lines.append(
+            f"  - heat kernel ahead of {rival} (success, seeds {sorted(seeds)}): {word}; "
+            f"cdc {mean_std(metric_values(mine, 'success'))}, "
+            f"{rival} {mean_std(metric_values(theirs, 'success'))}; ahead on "
+            f"{seed_wins} of {len(seeds)} seeds; on reward {reward_word} "
+            f"(cdc {mean_std(metric_values(mine, 'reward'))}, "
+            f"{rival} {mean_std(metric_values(theirs, 'reward'))})."
+        )
+    if not_run:
+        lines.append(f"  - heat kernel ahead of {', '.join(not_run)}: no run yet.")
+    return lines
+
+
+def scalable_lines(records: list[dict]) -> list[str]:
+    """Issue 21's heat-kernel target at the scalable sizes (success and baselines: below)."""
+    runs = protocol_runs(records)
+    lines = ["## Scalable-size targets (1.5M frames, 3 seeds)", ""]
+    for (task, n_agents), rivals in SCALABLE_RIVALS.items():
+        cdc = sorted(runs.get((task, n_agents, "cdc"), []), key=lambda record: record["seed"])
+        if not cdc:
+            lines.append(f"- {task}, N = {n_agents}: no CDC run yet.")
+            continue
+        lines.append(f"- {task}, N = {n_agents}: CDC success {describe(cdc, 'success')}.")
+        lines += rival_lines(cdc, runs, task, n_agents, rivals)
     return lines + [""]
 
 
@@ -354,16 +376,15 @@ def plot_curves(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> 
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    protocol = {label: runs for label, runs in by_variant.items() if "frames)" not in label}
-    main = {v: protocol[v] for v in MAIN_VARIANTS if v in protocol}
-    ablations = {v: r for v, r in sorted(protocol.items()) if v not in MAIN_VARIANTS}
+    main = {v: by_variant[v] for v in MAIN_VARIANTS if v in by_variant}
+    ablations = {v: r for v, r in sorted(by_variant.items()) if v not in MAIN_VARIANTS}
     panels = [("algorithms", main)] + ([("ablations of CDC", ablations)] if ablations else [])
     fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.2), squeeze=False)
     colours = plt.get_cmap("tab10").colors
     plotted = False
     for axis, (title, variants) in zip(axes[0], panels, strict=True):
-        if title.startswith("ablations") and "cdc" in protocol:
-            plotted |= _draw_band(axis, "cdc", protocol["cdc"], "black")
+        if title.startswith("ablations") and "cdc" in by_variant:
+            plotted |= _draw_band(axis, "cdc", by_variant["cdc"], "black")
         for index, (variant, runs) in enumerate(variants.items()):
             plotted |= _draw_band(axis, variant, runs, colours[index % len(colours)])
         axis.set_xlabel("frames")
@@ -389,16 +410,27 @@ INTRODUCTION = [
     "writes: one record per run with its exact command, commits and metrics. Each cell is mean ±",
     "std over seeds of the final 100-episode greedy evaluation of each run's best checkpoint (by",
     "evaluation reward, as in the paper); a row with one seed shows its mean only. The protocol's",
-    "budget is 2.5M frames for the basic team sizes and 1.5M for the scalable ones; a row at",
-    "another budget names it. Under each table, one command per row reproduces the row, with the",
-    "commits its runs were trained at. The learning-efficiency screen (one change at a time from",
-    "CDC's defaults, all its rows and candidates) is in [screen.md](screen.md); why trained",
-    "Formation and Line runs miss success (the targets' shape or the spacing on it) in",
-    "[shortfall.md](shortfall.md), and whether they rest once at the optimum in",
-    "[rest_probe.md](rest_probe.md); team-size transfer in",
+    "budget is 2.5M frames for the basic team sizes and 1.5M for the scalable ones; rows at other",
+    "budgets (screens, extensions) are in [other_budgets.md](other_budgets.md). Under each table,",
+    "one command per row reproduces the row, with the commits its runs were trained at. The",
+    "learning-efficiency screen (one change at a time from CDC's defaults, all its rows and",
+    "candidates) is in [screen.md](screen.md); why trained Formation and Line runs miss success",
+    "(the targets' shape or the spacing on it) in [shortfall.md](shortfall.md), and whether they",
+    "rest once at the optimum in [rest_probe.md](rest_probe.md); team-size transfer in",
     "[team_size_transfer.md](team_size_transfer.md). Columns: `time` is the first step at which",
     "every agent is within 0.05 of its target (50, the horizon, when it never is); `success` the",
     "share of episodes that got there.",
+    "",
+]
+
+
+OTHER_BUDGETS = "other_budgets.md"
+OTHER_BUDGETS_INTRODUCTION = [
+    "# Runs at other budgets",
+    "",
+    "Generated by `python benchmarks/report.py` with [the results page](README.md), in its layout:",
+    "the screens' shorter runs and the runs extended past the protocol's budget, each row naming",
+    "its budget. Learning curves and verdicts are on the results page, from protocol runs only.",
     "",
 ]
 
@@ -447,7 +479,9 @@ def paper_line(task: str, n_agents: int) -> list[str]:
     return [f"Paper (Table 1): {'; '.join(parts)}.", ""] if parts else []
 
 
-def task_section(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> list[str]:
+def task_section(
+    task: str, n_agents: int, by_variant: dict[str, list[dict]], curves: bool = True
+) -> list[str]:
     """The task's table, the paper's numbers, the learning curves and each row's command."""
     metrics = METRICS[task]
     lines = [f"## {task.capitalize()} Control, N = {n_agents}", ""]
@@ -464,7 +498,7 @@ def task_section(task: str, n_agents: int, by_variant: dict[str, list[dict]]) ->
             + " | ".join(cells)
             + " |"
         )
-    plot = plot_curves(task, n_agents, by_variant)
+    plot = plot_curves(task, n_agents, by_variant) if curves else None
     if plot:
         lines += ["", f"![learning curves]({plot})"]
     lines.append("")
@@ -475,19 +509,30 @@ def task_section(task: str, n_agents: int, by_variant: dict[str, list[dict]]) ->
 
 def main() -> None:
     records = load_records()
-    groups: dict[tuple[str, int], dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    # The results page holds the protocol-budget rows; screens and extensions go to their own
+    # page, so the page stays short as the grid fills.
+    groups: dict[bool, dict[tuple[str, int], dict[str, list[dict]]]] = {
+        at_protocol: defaultdict(lambda: defaultdict(list)) for at_protocol in (True, False)
+    }
     for record in records:
-        groups[(record["scenario"], record["n_agents"])][row_label(record)].append(record)
+        at_protocol = record.get("protocol_budget", True)
+        task = (record["scenario"], record["n_agents"])
+        groups[at_protocol][task][row_label(record)].append(record)
     lines = list(INTRODUCTION)
     if records:
         lines += paper_budget_lines(records)
+        lines += scalable_lines(records)
         lines += target_lines(records)
-    for (task, n_agents), by_variant in sorted(groups.items()):
+    for (task, n_agents), by_variant in sorted(groups[True].items()):
         lines += task_section(task, n_agents, by_variant)
-    if not groups:
+    if not records:
         lines.append("No runs recorded yet.")
     (RESULTS / "README.md").write_text("\n".join(lines).rstrip("\n") + "\n")
-    print(f"wrote {RESULTS / 'README.md'} from {len(records)} runs")
+    other = list(OTHER_BUDGETS_INTRODUCTION)
+    for (task, n_agents), by_variant in sorted(groups[False].items()):
+        other += task_section(task, n_agents, by_variant, curves=False)
+    (RESULTS / OTHER_BUDGETS).write_text("\n".join(other).rstrip("\n") + "\n")
+    print(f"wrote {RESULTS / 'README.md'} and {OTHER_BUDGETS} from {len(records)} runs")
 
 
 if __name__ == "__main__":

@@ -52,10 +52,16 @@ def test_rows_by_variant_and_budget(tmp_path):
     rows = {line.split(" | ")[0]: line for line in lines if line.startswith("| ")}
     assert "| 2 | 2,500,000 | -5.50 ± 0.50 | – | 0.30 ± 0.10 |" in rows["| cdc"]
     assert rows["| maddpg"].endswith("| -5.00 | – | 0.00 |")  # one seed: no spread
-    assert "| 1 | 3,500,000 | -6.00 | – | 0.90 |" in rows["| cdc (3,500,000 frames)"]
     commands = "\n".join(lines)
     assert "compare.py --algorithms maddpg --scenarios formation --n-agents 4 --seeds 0" in commands
-    assert "compare.py --frames 3500000 --extend" in commands
+    # A run at another budget has its row, and its command, on the other page only.
+    assert "| cdc (3,500,000 frames)" not in rows and "3500000" not in commands
+    other = (tmp_path / "other_budgets.md").read_text()
+    other_rows = {
+        line.split(" | ")[0]: line for line in other.splitlines() if line.startswith("| ")
+    }
+    assert "| 1 | 3,500,000 | -6.00 | – | 0.90 |" in other_rows["| cdc (3,500,000 frames)"]
+    assert "| cdc" not in other_rows and "compare.py --frames 3500000 --extend" in other
 
 
 def write_records(results: Path, records: list[dict]) -> list[str]:
@@ -169,14 +175,32 @@ def test_one_command_per_row_for_all_its_seeds_and_a_link_to_the_screen(tmp_path
         for s in (0, 1)
     ]
     lines = write_records(tmp_path, [*cdc, *screen])
-    commands = [line for line in lines if "benchmarks/compare.py --algorithms" in line]
+    other = (tmp_path / "other_budgets.md").read_text().splitlines()
+    commands = [line for line in lines + other if "benchmarks/compare.py --algorithms" in line]
     assert commands == [
         "- cdc: `python benchmarks/compare.py --algorithms cdc --scenarios formation "
         "--n-agents 4 --seeds 0 1 2` (commit 0123456789)",
         "- cdc-mean (1,500,000 frames): `python benchmarks/compare.py --algorithms cdc-mean "
         "--scenarios formation --n-agents 4 --seeds 0 1 --frames 1500000` (commit 0123456789)",
     ]
-    assert "[screen.md](screen.md)" in "\n".join(lines)
+    page = "\n".join(lines)
+    assert "[screen.md](screen.md)" in page and "[other_budgets.md](other_budgets.md)" in page
+
+
+def test_heat_kernel_against_the_global_average_at_ten_agents(tmp_path):
+    def at_ten(variant: str, seed: int, success: float) -> dict:
+        run = record(variant, seed, success, frames=1_500_000)
+        return {**run, "run": run["run"].replace("N4", "N10"), "n_agents": 10}
+
+    lines = write_records(tmp_path, [record("cdc", 0, 1.0)])
+    assert "- formation, N = 10: no CDC run yet." in lines
+    cdc = [at_ten("cdc", seed, success) for seed, success in enumerate((0.9, 0.8, 1.0))]
+    mean = [at_ten("cdc-mean", seed, 0.95) for seed in range(3)]
+    lines = write_records(tmp_path, [*cdc, *mean])
+    assert "- formation, N = 10: CDC success 0.90 ± 0.08." in lines
+    rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0, 1, 2])")
+    assert rival.startswith("  - heat kernel ahead of cdc-mean") and "does not hold;" in rival
+    assert "  - heat kernel ahead of cdc-softmax: no run yet." in lines
 
 
 def test_the_committed_results_page_fits_200_lines():
