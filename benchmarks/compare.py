@@ -86,6 +86,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     },
     "cdc-10-updates-per-1000-frames": ("train_cdc.py", ["--steps-per-batch", "10", *EARLIER_GRID]),
     "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
+    "cdc-2-updates-per-100-frames": ("train_cdc.py", ["--frames-per-update", "50"]),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),

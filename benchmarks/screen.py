@@ -57,6 +57,11 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "10 updates after every 1,000 frames and the 0.05 grid (the defaults before the current "
         "schedule and grid; the rows ending in `-10-per-1000` are one change from it)",
     ),
+    "cdc-2-updates-per-100-frames": (
+        "d",
+        "two updates after every 100 frames, twice the paper's rate (Line's defaults still "
+        "improve at 2.5M: is learning bound by the number of updates?)",
+    ),
     "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
     "cdc-no-grad-clip": ("e", "no gradient clip"),
     "cdc-no-action-penalty": ("e", "no action penalty"),
