@@ -1,11 +1,11 @@
 """Team-size transfer of CDC (paper Appendix A, "Varying the number of agents").
 
-    python benchmarks/team_size_transfer.py RUN_DIR [RUN_DIR ...] [--team-sizes 3 4 5 6 7 8]
+    python benchmarks/team_size_transfer.py RUN_DIR [RUN_DIR ...] [--team-sizes N [N ...]]
         [--episodes 100] [--out benchmarks/results/team_size_transfer.json]
 
-Each RUN_DIR is a trained run (CDC trained with 4 agents, as in the paper: one on Formation
-Control and one on Dynamic Pack Control); its greedy policy is evaluated with every team size
-on ``--episodes`` episodes, reporting the farthest agent's distance to the landmark at the end
+Each RUN_DIR is a trained run (CDC trained with 4 agents, as in the paper's appendix, or with 10,
+the scalable sizes); its greedy policy is evaluated with every team size (by default 3 to 8 for a
+4-agent run, 6 to 16 for a 10-agent one) on ``--episodes`` episodes, reporting the farthest agent's distance to the landmark at the end
 of the episode (the paper's metric), and the task's own metrics (Formation: reward, time,
 success and the farthest agent's distance to its polygon vertex). See
 :mod:`torchrl_cdc.analysis.transfer` for the definitions.
@@ -40,7 +40,13 @@ def make_parser() -> argparse.ArgumentParser:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
-    parser.add_argument("--team-sizes", type=int, nargs="+", default=list(DEFAULT_TEAM_SIZES))
+    parser.add_argument(
+        "--team-sizes",
+        type=int,
+        nargs="+",
+        help="the same sizes for every run; default: by the size each run was trained with, "
+        + "; ".join(f"{n}: {list(sizes)}" for n, sizes in sorted(DEFAULT_TEAM_SIZES.items())),
+    )
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=12_345)
     parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
@@ -68,8 +74,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
             )
         except (ValueError, FileNotFoundError) as error:
             parser.error(f"{run_dir}: {error}")
-        if report["trained_n_agents"] != 4:
-            print(f"note: {run_dir} was trained with {report['trained_n_agents']} agents, not 4")
         print(transfer_table_markdown(report))
         reports.append(report)
     payload = {

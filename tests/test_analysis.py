@@ -318,3 +318,26 @@ def test_rest_probe_starts_at_the_optimum(runs, tmp_path):
     assert json.loads(out.read_text())["runs"][0]["run"] == row["run"]
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])
+
+
+def test_team_size_transfer_defaults_follow_the_trained_size(runs, tmp_path, monkeypatch):
+    from torchrl_cdc.analysis import transfer
+
+    class FirstSize(Exception):
+        """Stops the transfer at its first rollout, whose team size is all this test needs."""
+
+    def first_rollout(run_dir, *, episodes, n_agents, checkpoint, seed):
+        raise FirstSize(n_agents)
+
+    monkeypatch.setattr(transfer, "rollout_run", first_rollout)
+    with pytest.raises(FirstSize) as first:
+        transfer.team_size_transfer(runs["formation"])
+    assert first.value.args == (3,)  # a 4-agent run starts at the paper's 3
+    config = runs["formation"] / "config.json"
+    saved = json.loads(config.read_text())
+    saved["train"]["n_agents"] = 7
+    moved = tmp_path / "seven"
+    moved.mkdir()
+    (moved / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="trained with 7 agents, which has no default"):
+        transfer.team_size_transfer(moved)

@@ -30,10 +30,13 @@ from torch import Tensor
 
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.training.run_loader import load_run_configs
 
 __all__ = ["episode_transfer_metrics", "team_size_transfer", "transfer_table_markdown"]
 
-DEFAULT_TEAM_SIZES = (3, 4, 5, 6, 7, 8)
+# By the team size a run was trained with: the paper's appendix tests a 4-agent policy with 3 to
+# 8 agents; the scalable sizes' 10-agent policies go from 6 to 16.
+DEFAULT_TEAM_SIZES = {4: (3, 4, 5, 6, 7, 8), 10: (6, 8, 10, 12, 14, 16)}
 _MATCHED_KEY = ("next", *AGENTS("info", "matched_distance"))
 
 
@@ -59,14 +62,15 @@ def episode_transfer_metrics(rollout: CommunicationRollout) -> dict[str, Tensor]
 
 def team_size_transfer(
     run_dir: str | Path,
-    team_sizes: Sequence[int] = DEFAULT_TEAM_SIZES,
+    team_sizes: Sequence[int] | None = None,
     *,
     episodes: int = 100,
     seed: int = 12_345,
     checkpoint: str = "best.pt",
     keep_episodes: bool = False,
 ) -> dict[str, Any]:
-    """Evaluate the greedy policy of ``run_dir`` with each team size in ``team_sizes``.
+    """Evaluate the greedy policy of ``run_dir`` with each team size in ``team_sizes``
+    (``None``: :data:`DEFAULT_TEAM_SIZES` of the size the run was trained with).
 
     Runs ``episodes`` greedy episodes per size, in envs seeded with ``seed`` (the default of
     :func:`torchrl_cdc.training.evaluation.evaluate_run`, whose metrics these match).
@@ -78,6 +82,14 @@ def team_size_transfer(
         per-episode values under ``"per_episode"``.
     """
     run_dir = Path(run_dir)
+    if team_sizes is None:
+        trained = load_run_configs(run_dir)[1].n_agents
+        if trained not in DEFAULT_TEAM_SIZES:
+            raise ValueError(
+                f"{run_dir} was trained with {trained} agents, which has no default team sizes "
+                f"(defaults exist for {sorted(DEFAULT_TEAM_SIZES)}): pass team_sizes"
+            )
+        team_sizes = DEFAULT_TEAM_SIZES[trained]
     if not team_sizes:
         raise ValueError("team_sizes is empty")
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
