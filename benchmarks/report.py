@@ -234,8 +234,12 @@ def scalable_lines(records: list[dict]) -> list[str]:
 
 def compare_means(mine: list[float], theirs: list[float]) -> str:
     """ "ahead", "behind", or "level" when the gap of the means is within one standard error of
-    their difference over seeds (so a 0.02 gap between seeds spread by 0.3 is not a lead)."""
+    their difference over seeds (so a 0.02 gap between seeds spread by 0.3 is not a lead); with
+    one seed a side there is no spread to judge the gap by, and the words say so."""
     gap = statistics.fmean(mine) - statistics.fmean(theirs)
+    if len(mine) == len(theirs) == 1:
+        word = "level" if gap == 0 else "ahead" if gap > 0 else "behind"
+        return f"{word} (one seed, no spread to judge it by)"
     variance = sum(statistics.variance(v) / len(v) for v in (mine, theirs) if len(v) > 1)
     if abs(gap) <= math.sqrt(variance):
         return "level (within one standard error)" if variance else "level"

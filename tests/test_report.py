@@ -152,6 +152,10 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     lines = write_records(tmp_path, [*cdc, *softmax])
     rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0, 1])")
     assert "on reward level (within one standard error)" in rival
+    # One seed a side: the gap is named, and so is the lack of a spread to judge it by.
+    lines = write_records(tmp_path, [cdc[0], softmax[0]])
+    rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0])")
+    assert "on reward behind (one seed, no spread to judge it by)" in rival
     assert "- line, N = 4: no CDC run yet." in lines
 
 
