@@ -3,12 +3,12 @@
     python benchmarks/team_size_transfer.py RUN_DIR [RUN_DIR ...] [--team-sizes N [N ...]]
         [--episodes 100] [--out benchmarks/results/team_size_transfer.json]
 
-Each RUN_DIR is a trained run (CDC trained with 4 agents, as in the paper's appendix, or with 10,
-the scalable sizes); its greedy policy is evaluated with every team size (by default 3 to 8 for a
-4-agent run, 6 to 16 for a 10-agent one) on ``--episodes`` episodes, reporting the farthest agent's distance to the landmark at the end
-of the episode (the paper's metric), and the task's own metrics (Formation: reward, time,
-success and the farthest agent's distance to its polygon vertex). See
-:mod:`torchrl_cdc.analysis.transfer` for the definitions.
+Each RUN_DIR is a trained run (CDC trained with 4 agents, as in the paper's appendix, or with
+10, the scalable sizes); its greedy policy is evaluated with every team size (by default 3 to 8
+for a 4-agent run, 6 to 16 for a 10-agent one) on ``--episodes`` episodes, reporting the
+farthest agent's distance to the landmark at the end of the episode (the paper's metric), and
+the task's own metrics (Formation: reward, time, success and the farthest agent's distance to
+its polygon vertex). See :mod:`torchrl_cdc.analysis.transfer` for the definitions.
 
 Writes ``benchmarks/results/team_size_transfer.json`` (``--out``) (command, code version, machine, the run directories
 and their checkpoints, every metric) and ``team_size_transfer.md`` (one table per run, in the layout of the

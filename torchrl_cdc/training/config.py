@@ -15,6 +15,7 @@ if TYPE_CHECKING:
 LOGGERS = ("csv", "wandb", "tensorboard", "none")
 COLLECTORS = ("single", "multisync")
 PRECISIONS = ("float32", "bfloat16")
+DEFAULT_STEPS_PER_BATCH = 10
 
 
 def update_autocast(precision: str, device: str) -> torch.autocast:
@@ -22,9 +23,6 @@ def update_autocast(precision: str, device: str) -> torch.autocast:
     return torch.autocast(
         torch.device(device).type, dtype=torch.bfloat16, enabled=precision == "bfloat16"
     )
-
-
-DEFAULT_STEPS_PER_BATCH = 10
 
 
 @dataclass
