@@ -87,6 +87,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-10-updates-per-1000-frames": ("train_cdc.py", ["--steps-per-batch", "10", *EARLIER_GRID]),
     "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
     "cdc-2-updates-per-100-frames": ("train_cdc.py", ["--frames-per-update", "50"]),
+    "cdc-actor-lr3e-4": ("train_cdc.py", ["--lr-actor", "3e-4"]),
+    "cdc-2x-lr": ("train_cdc.py", ["--lr-actor", "2e-4", "--lr-critic", "2e-3"]),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),

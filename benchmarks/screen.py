@@ -62,6 +62,12 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "two updates after every 100 frames, twice the paper's rate (Line's defaults still "
         "improve at 2.5M: is learning bound by the number of updates?)",
     ),
+    "cdc-actor-lr3e-4": (
+        "d",
+        "actor learning rate 3e-4 (1e-4 by default): bigger steps instead of more updates, at "
+        "the defaults' wall time per frame",
+    ),
+    "cdc-2x-lr": ("d", "both learning rates doubled (actor 2e-4, critic 2e-3)"),
     "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
     "cdc-no-grad-clip": ("e", "no gradient clip"),
     "cdc-no-action-penalty": ("e", "no action penalty"),
