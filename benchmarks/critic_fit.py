@@ -3,12 +3,12 @@
     python benchmarks/critic_fit.py [--envs 400] [--steps 1500] [--seeds 0 1]
         [--out benchmarks/results/critic_fit.json]
 
-Data: Formation N = 4, ``--envs`` episodes of 100 steps from each of two behaviours: uniform
-random actions (what the replay buffer holds at the start) and the shipped Formation policy
-with the training noise (Gaussian, sigma 0.3: what it holds late). A fifth of each behaviour's
-episodes is held out. Each of an episode's first 50 steps is labelled with its discounted
-return over the 50 steps after it. Writes the JSON (command, code version, errors per shape, step and seed)
-and a Markdown table beside it (``.md``).
+Data: Formation N = 4, ``--envs`` episodes of 100 steps from each of two behaviours: uniform random
+actions (what the replay buffer holds at the start) and the shipped Formation policy with the
+training noise (Gaussian, sigma 0.3: what it holds late). A fifth of each behaviour's episodes is
+held out. Each of an episode's first 50 steps is labelled with its discounted return over the 50
+steps after it. Writes the JSON (command, code version, errors per shape, step and seed) and a
+Markdown table beside it (``.md``).
 """
 
 from __future__ import annotations

@@ -10,9 +10,10 @@ farthest agent's distance to the landmark at the end of the episode (the paper's
 the task's own metrics (Formation: reward, time, success and the farthest agent's distance to
 its polygon vertex). See :mod:`torchrl_cdc.analysis.transfer` for the definitions.
 
-Writes ``benchmarks/results/team_size_transfer.json`` (``--out``) (command, code version, machine, the run directories
-and their checkpoints, every metric) and ``team_size_transfer.md`` (one table per run, in the layout of the
-paper's table). Takes about a minute per run with 100 episodes on a 2-core CPU.
+Writes ``benchmarks/results/team_size_transfer.json`` (``--out``) (command, code version, machine,
+the run directories and their checkpoints, every metric) and ``team_size_transfer.md`` (one table
+per run, in the layout of the paper's table). Takes about a minute per run with 100 episodes on a
+2-core CPU.
 """
 
 from __future__ import annotations

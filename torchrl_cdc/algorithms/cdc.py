@@ -1,15 +1,15 @@
 """The CDC recipe: actor, recurrent critic, ``CDCLoss``, exploration and the paper's schedule.
 
-Defaults are the paper's (Section 4.2) except two network shapes: phi_s (Eq. 2) is one linear
-layer on ``c_uv`` (``strength_hidden_sizes=()``; the paper's text gives two hidden layers), and
-the critic encodes each ``(o_i, a_i)`` with ``Linear + ReLU`` before its LSTM and reads Q with
-one ``Linear`` (``critic_encoder``, ``critic_head_sizes``); and the stable-time grid (Eq. 5),
-whose spacing the paper does not give, is 0.2 (``time_step``). The rest as the paper: two hidden
-layers of 64 units elsewhere, an LSTM critic with 64 units, Adam with learning rates 1e-4
-(actor) and 1e-3 (critic), gamma = 0.95, tau = 0.01, a replay buffer of 1e6 transitions,
-batches of 1024 and one update after every 100 new transitions (``train_defaults``: 100
-environments x 1 step per collection), and heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADDPG's penalty of
-1e-3 on the squared pre-activations (see ``DeterministicActorCriticConfig.action_penalty``).
+Defaults are the paper's (Section 4.2) except two network shapes: phi_s (Eq. 2) is one linear layer
+on ``c_uv`` (``strength_hidden_sizes=()``; the paper's text gives two hidden layers), and the critic
+encodes each ``(o_i, a_i)`` with ``Linear + ReLU`` before its LSTM and reads Q with one ``Linear``
+(``critic_encoder``, ``critic_head_sizes``); and the stable-time grid (Eq. 5), whose spacing the
+paper does not give, is 0.2 (``time_step``). The rest as the paper: two hidden layers of 64 units
+elsewhere, an LSTM critic with 64 units, Adam with learning rates 1e-4 (actor) and 1e-3 (critic),
+gamma = 0.95, tau = 0.01, a replay buffer of 1e6 transitions, batches of 1024 and one update after
+every 100 new transitions (``train_defaults``: 100 environments x 1 step per collection), and
+heat-kernel stable time threshold delta = 0.05. The actor loss also carries MADDPG's penalty of 1e-3
+on the squared pre-activations (see ``DeterministicActorCriticConfig.action_penalty``).
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """How fast each shape of the recurrent critic (Eq. 8) fits the value of a fixed behaviour.
 
-The critic's input encoder and its Q head decide whether CDC leaves the reward plateau within
-the paper's budget (the learning-efficiency screen). This isolates the critic from the rest of
-the learning loop: transitions from a fixed behaviour policy, each labelled with its
-Monte-Carlo return-to-go ``G_t = sum_k gamma^k r_{t+k}`` over a fixed number of steps ahead, and each
-critic shape regressed on them from the same initialisation seeds, with Adam at the paper's
-critic learning rate. Reported: the held-out mean squared error over the variance of ``G``
-(1 is the error of predicting the mean) after a number of steps.
+The critic's input encoder and its Q head decide whether CDC leaves the reward plateau within the
+paper's budget (the learning-efficiency screen). This isolates the critic from the rest of the
+learning loop: transitions from a fixed behaviour policy, each labelled with its Monte-Carlo
+return-to-go ``G_t = sum_k gamma^k r_{t+k}`` over a fixed number of steps ahead, and each critic
+shape regressed on them from the same initialisation seeds, with Adam at the paper's critic learning
+rate. Reported: the held-out mean squared error over the variance of ``G`` (1 is the error of
+predicting the mean) after a number of steps.
 
 Regression on Monte-Carlo returns is not TD learning: it measures how fast a shape can
 represent the value, not the bootstrapped targets' own dynamics.

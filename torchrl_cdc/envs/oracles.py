@@ -12,10 +12,10 @@ inverting the particle dynamics ``v' = (1 - drag) v + (5 u / m) dt``:
 * formation and line: the scenario's own targets and assignment of the current step;
 * pack: every agent heads for the landmark (members are blind in their observations, not here).
 
-Continuous actions get the force direction (scaled into ``[-1, 1]^2``); discrete actions the
-closest of MPE's 5 choices (one-hot or categorical, following the action spec); mpe2's 5-D continuous actions the positive and negative parts. The
-PettingZoo ``simple_spread_v3`` env is handled from its observations, which contain all
-landmark and agent positions.
+Continuous actions get the force direction (scaled into ``[-1, 1]^2``); discrete actions the closest
+of MPE's 5 choices (one-hot or categorical, following the action spec); mpe2's 5-D continuous
+actions the positive and negative parts. The PettingZoo ``simple_spread_v3`` env is handled from its
+observations, which contain all landmark and agent positions.
 """
 
 from __future__ import annotations

@@ -13,11 +13,11 @@ tasks, so a trainer written for :func:`torchrl_cdc.envs.make_env` runs on it unc
 
 Differences from the VMAS tasks, kept because they are mpe2's definition: mpe2 updates positions
 before velocities (the original MPE, and our VMAS tasks, after), so trajectories differ slightly;
-continuous actions are
-mpe2's 5-D ``Box(0, 1)`` (no-op, -x, +x, -y, +y intensities) instead of a 2-D force (discrete
-actions are the same 5 choices, one-hot encoded as on the VMAS tasks); the reward is mpe2's, ``(1 - local_ratio) * global +
-local_ratio * own collisions`` (mpe2's default ``local_ratio=0.5``, so agents' rewards differ
-when they collide; pass ``local_ratio=0.0`` for a shared reward without the collision term).
+continuous actions are mpe2's 5-D ``Box(0, 1)`` (no-op, -x, +x, -y, +y intensities) instead of a 2-D
+force (discrete actions are the same 5 choices, one-hot encoded as on the VMAS tasks); the reward is
+mpe2's, ``(1 - local_ratio) * global + local_ratio * own collisions`` (mpe2's default
+``local_ratio=0.5``, so agents' rewards differ when they collide; pass ``local_ratio=0.0`` for a
+shared reward without the collision term).
 :func:`torchrl_cdc.envs.evaluate` treats the env as Navigation Control and computes its metrics
 from the observations.
 

@@ -12,8 +12,9 @@ direct function of the message, and CDC leaves Formation's plateau far earlier w
 README's "beyond the paper" list).
 
 Symmetry is exact: ``phi_c`` pools both orderings of the pair at its first hidden layer (see
-:class:`PairwiseGraph`). Self-loops are left out of ``S`` by default (its diagonal is zero), while the self
-message ``c_uu = phi_c(o_u, o_u)`` is still produced, because Eq. 7's sum runs over all ``v``.
+:class:`PairwiseGraph`). Self-loops are left out of ``S`` by default (its diagonal is zero), while
+the self message ``c_uu = phi_c(o_u, o_u)`` is still produced, because Eq. 7's sum runs over all
+``v``.
 
 ``directed=True`` is a variant outside the paper: ``c_uv = phi_c(o_u, o_v)`` with ``u`` the
 receiver, as in a message-passing GNN, so an agent can tell the direction of each sender.
