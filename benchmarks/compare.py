@@ -39,6 +39,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 RECORDS = RESULTS / "runs.jsonl"
+# Written into a run that continues a shorter one (``--extend``), naming that run.
+EXTENDED_FROM = "extended_from.txt"
 
 # The stable-time grid before it became 0.2 (issue 19): the variants that name archived records
 # (results/archive/runs_v3_*, _v4_*, _v5_*) carry it, so that they rerun what those runs trained.
@@ -253,7 +255,7 @@ def train_run(
     script, flags = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
     out = Path(runs_dir) / name
-    extended_from = None
+    extended_from = _extended_from(out)
     if extend and not out.exists():
         shorter = _longest_shorter_run(Path(runs_dir), variant, scenario, n_agents, seed, frames)
         if shorter is not None:
@@ -428,8 +430,16 @@ def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None
         return None
     shutil.copytree(shorter, out)
     (out / "eval.json").unlink()
+    (out / EXTENDED_FROM).write_text(shorter.name)
     print(f"{out.name}: continuing {shorter.name} from {done:,} to {frames:,} frames")
     return shorter.name
+
+
+def _extended_from(out: Path) -> str | None:
+    """The shorter run that ``out`` continues, if any: read back when an interrupted extension
+    is resumed, so that its record still says where it started and its command has ``--extend``."""
+    marker = out / EXTENDED_FROM
+    return marker.read_text().strip() if marker.is_file() else None
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -41,6 +41,36 @@ def test_extend_copies_a_finished_shorter_run_and_leaves_it_untouched(tmp_path):
     assert (shorter / "eval.json").exists()
 
 
+def test_an_interrupted_extension_still_names_its_shorter_run_when_resumed(tmp_path, monkeypatch):
+    import subprocess
+
+    compare = load_compare()
+    fake_run(tmp_path / "cdc_line_N4_s1_f1500000", 1_500_000)
+    commands = []
+
+    def killed_at_first_then_finishes(command, **kwargs):
+        commands.append(command)
+        if len(commands) == 1:
+            (tmp_path / "cdc_line_N4_s1" / "config.json").write_text("{}")
+            raise subprocess.CalledProcessError(-9, command)
+        (tmp_path / "cdc_line_N4_s1" / "eval.json").write_text(json.dumps({"frames": 2_500_000}))
+
+    monkeypatch.setattr(compare.subprocess, "run", killed_at_first_then_finishes)
+    train = lambda extend: compare.train_run(  # noqa: E731
+        "cdc", "line", 4, 1, 2_500_000, tmp_path, [], extend=extend
+    )
+    try:
+        train(extend=True)
+    except subprocess.CalledProcessError:
+        pass
+    for extend in (True, False):  # resumed with or without --extend
+        (tmp_path / "cdc_line_N4_s1" / "eval.json").unlink(missing_ok=True)
+        trained = train(extend)
+        assert "--resume" in commands[-1]
+        assert trained["extended_from"] == "cdc_line_N4_s1_f1500000"
+    assert not (tmp_path / "cdc_line_N4_s1_f1500000" / compare.EXTENDED_FROM).exists()
+
+
 def test_extend_needs_a_finished_run_with_fewer_frames(tmp_path):
     compare = load_compare()
     fake_run(tmp_path / "done", 2_500_000)
