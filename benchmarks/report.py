@@ -146,6 +146,9 @@ HEAT_KERNEL_RIVALS = {
     ("formation", 4): ("cdc-mean", "cdc-softmax", "cdc-knn", "cdc-mlp-critic"),
     ("line", 4): ("cdc-mean",),
 }
+# Screen winners confirmed at the paper's budget but not (yet) the default: judged against the
+# same targets, so the page says what a default change would give.
+CANDIDATE_DEFAULTS = ("cdc-2-updates-per-100-frames",)
 # Issue 21: with 10 agents a global average can no longer see everyone usefully.
 SCALABLE_RIVALS = {("formation", 10): ("cdc-mean", "cdc-softmax")}
 
@@ -169,18 +172,30 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
         if not cdc:
             lines.append(f"- {task}, N = {n_agents}: no CDC run yet.")
             continue
-        values = metric_values(cdc, "success")
-        holds = statistics.fmean(values) >= mean_target and min(values) >= seed_floor
-        word = "holds" if holds else "does not hold"
-        if len(cdc) < PROTOCOL_SEEDS:
-            word += " (provisional)"
-        each = ", ".join(f"{v:.2f}" for v in values)
         lines.append(
             f"- {task}, N = {n_agents}, success ≥ {mean_target} on average and ≥ {seed_floor} "
-            f"on every seed: {word}; {describe(cdc, 'success')} (seeds: {each})."
+            f"on every seed: {success_verdict(cdc, mean_target, seed_floor)}."
         )
         lines += rival_lines(cdc, runs, task, n_agents, HEAT_KERNEL_RIVALS[(task, n_agents)])
+        for candidate in CANDIDATE_DEFAULTS:
+            tried = sorted(runs.get((task, n_agents, candidate), []), key=lambda r: r["seed"])
+            if tried:
+                lines.append(
+                    f"  - with `{candidate}` (a candidate, not the default): "
+                    f"{success_verdict(tried, mean_target, seed_floor)}."
+                )
     return lines + [""]
+
+
+def success_verdict(runs: list[dict], mean_target: float, seed_floor: float) -> str:
+    """Whether the runs' success meets the mean and per-seed targets, with the numbers."""
+    values = metric_values(runs, "success")
+    holds = statistics.fmean(values) >= mean_target and min(values) >= seed_floor
+    word = "holds" if holds else "does not hold"
+    if len(runs) < PROTOCOL_SEEDS:
+        word += " (provisional)"
+    each = ", ".join(f"{v:.2f}" for v in values)
+    return f"{word}; {describe(runs, 'success')} (seeds: {each})"
 
 
 def rival_lines(
