@@ -255,11 +255,11 @@ def train_run(
     script, flags = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
     out = Path(runs_dir) / name
-    extended_from = _extended_from(out)
     if extend and not out.exists():
         shorter = _longest_shorter_run(Path(runs_dir), variant, scenario, n_agents, seed, frames)
         if shorter is not None:
-            extended_from = _start_from_shorter_run(shorter, out, frames)
+            _start_from_shorter_run(shorter, out, frames)
+    extended_from = _extended_from(out)
     command = [
         sys.executable,
         str(ROOT / "examples" / script),

@@ -153,6 +153,11 @@ CANDIDATE_DEFAULTS = ("cdc-2-updates-per-100-frames",)
 SCALABLE_RIVALS = {("formation", 10): ("cdc-mean", "cdc-softmax")}
 
 
+def runs_of(runs: dict, task: str, n_agents: int, variant: str) -> list[dict]:
+    """One variant's protocol-budget runs of a task and size, in seed order."""
+    return sorted(runs.get((task, n_agents, variant), []), key=lambda record: record["seed"])
+
+
 def on_shared_seeds(first: list[dict], second: list[dict]) -> tuple[list, list, set[int]]:
     """Both groups of runs cut to the seeds both have, and those seeds."""
     seeds = {run["seed"] for run in first} & {run["seed"] for run in second}
@@ -168,7 +173,7 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
     runs = protocol_runs(records)
     lines = ["## Reproduction targets (the paper's 2.5M frames, 3 seeds)", ""]
     for (task, n_agents), (mean_target, seed_floor) in PAPER_BUDGET_TARGETS.items():
-        cdc = sorted(runs.get((task, n_agents, "cdc"), []), key=lambda record: record["seed"])
+        cdc = runs_of(runs, task, n_agents, "cdc")
         if not cdc:
             lines.append(f"- {task}, N = {n_agents}: no CDC run yet.")
             continue
@@ -178,7 +183,7 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
         )
         lines += rival_lines(cdc, runs, task, n_agents, HEAT_KERNEL_RIVALS[(task, n_agents)])
         for candidate in CANDIDATE_DEFAULTS:
-            tried = sorted(runs.get((task, n_agents, candidate), []), key=lambda r: r["seed"])
+            tried = runs_of(runs, task, n_agents, candidate)
             if tried:
                 lines.append(
                     f"  - with `{candidate}` (a candidate, not the default): "
@@ -238,7 +243,7 @@ def scalable_lines(records: list[dict]) -> list[str]:
     runs = protocol_runs(records)
     lines = ["## Scalable-size targets (1.5M frames, 3 seeds)", ""]
     for (task, n_agents), rivals in SCALABLE_RIVALS.items():
-        cdc = sorted(runs.get((task, n_agents, "cdc"), []), key=lambda record: record["seed"])
+        cdc = runs_of(runs, task, n_agents, "cdc")
         if not cdc:
             lines.append(f"- {task}, N = {n_agents}: no CDC run yet.")
             continue
