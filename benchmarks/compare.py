@@ -89,6 +89,12 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-10-updates-per-1000-frames": ("train_cdc.py", ["--steps-per-batch", "10", *EARLIER_GRID]),
     "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
     "cdc-2-updates-per-100-frames": ("train_cdc.py", ["--frames-per-update", "50"]),
+    # Twice the updates at the paper's samples per frame: each of the two updates draws half
+    # the paper's batch, so an update costs about half and the run about the defaults' time.
+    "cdc-2-updates-of-512-per-100-frames": (
+        "train_cdc.py",
+        ["--frames-per-update", "50", "--batch-size", "512"],
+    ),
     "cdc-actor-lr3e-4": ("train_cdc.py", ["--lr-actor", "3e-4"]),
     "cdc-2x-lr": ("train_cdc.py", ["--lr-actor", "2e-4", "--lr-critic", "2e-3"]),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.

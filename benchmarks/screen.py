@@ -62,6 +62,11 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "two updates after every 100 frames, twice the paper's rate (Line's defaults still "
         "improve at 2.5M: is learning bound by the number of updates?)",
     ),
+    "cdc-2-updates-of-512-per-100-frames": (
+        "d",
+        "two updates of batch 512 after every 100 frames: twice the updates at the paper's "
+        "samples per frame (does the gain need the extra compute?)",
+    ),
     "cdc-actor-lr3e-4": (
         "d",
         "actor learning rate 3e-4 (1e-4 by default): bigger steps instead of more updates, at "
