@@ -96,6 +96,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         ["--frames-per-update", "50", "--batch-size", "512"],
     ),
     "cdc-actor-lr3e-4": ("train_cdc.py", ["--lr-actor", "3e-4"]),
+    # Two updates per 100 frames also move the target networks twice as far per frame.
+    "cdc-tau0.02": ("train_cdc.py", ["--tau", "0.02"]),
     "cdc-2x-lr": ("train_cdc.py", ["--lr-actor", "2e-4", "--lr-critic", "2e-3"]),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),

@@ -73,6 +73,11 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "the defaults' wall time per frame",
     ),
     "cdc-2x-lr": ("d", "both learning rates doubled (actor 2e-4, critic 2e-3)"),
+    "cdc-tau0.02": (
+        "d",
+        "target networks updated with tau 0.02 (0.01 by default): the targets move as far per "
+        "frame as under two updates per 100 frames",
+    ),
     "cdc-grad-clip0.5": ("e", "gradient clip 0.5"),
     "cdc-no-grad-clip": ("e", "no gradient clip"),
     "cdc-no-action-penalty": ("e", "no action penalty"),
