@@ -30,7 +30,7 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import write_result  # noqa: E402
-from profile_update import filled_recipe  # noqa: E402
+from profile_update import filled_recipe, ms_per_update  # noqa: E402
 
 from torchrl_cdc.algorithms import CDCRecipe  # noqa: E402
 from torchrl_cdc.modules.attention import MessageWeighting  # noqa: E402
@@ -50,13 +50,6 @@ PARTS["all"] = tuple(kind for kinds in PARTS.values() for kind in kinds)
 def networks(recipe: CDCRecipe) -> list[nn.Module]:
     loss = recipe.loss_module
     return [*loss.actor_network.modules(), *loss.value_network.modules()]
-
-
-def ms_per_update(recipe: CDCRecipe, updates: int) -> float:
-    start = time.perf_counter()
-    for _ in range(updates):
-        recipe.update(recipe.replay_buffer.sample())
-    return (time.perf_counter() - start) * 1000 / updates
 
 
 def probe_part(recipe: CDCRecipe, kinds: tuple[type[nn.Module], ...], rounds: int, updates: int):

@@ -68,14 +68,18 @@ def main() -> None:
             print(f"  {row['self_cpu_share']:6.1%}  {row['op']}")
 
 
-def profile_updates(recipe: CDCRecipe, updates: int, top: int) -> tuple[float, list[dict]]:
-    """Mean wall ms of one update, then the top operators of ``updates`` profiled ones."""
-    for _ in range(3):  # warm-up: allocator, oneDNN primitives
-        recipe.update(recipe.replay_buffer.sample())
+def ms_per_update(recipe: CDCRecipe, updates: int) -> float:
+    """Mean wall milliseconds of ``updates`` updates on freshly sampled batches."""
     start = time.perf_counter()
     for _ in range(updates):
         recipe.update(recipe.replay_buffer.sample())
-    per_update_ms = (time.perf_counter() - start) * 1000 / updates
+    return (time.perf_counter() - start) * 1000 / updates
+
+
+def profile_updates(recipe: CDCRecipe, updates: int, top: int) -> tuple[float, list[dict]]:
+    """Mean wall ms of one update, then the top operators of ``updates`` profiled ones."""
+    ms_per_update(recipe, 3)  # warm-up: allocator, oneDNN primitives
+    per_update_ms = ms_per_update(recipe, updates)
     with profile() as profiler:
         for _ in range(updates):
             recipe.update(recipe.replay_buffer.sample())
