@@ -99,6 +99,11 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     # Two updates per 100 frames also move the target networks twice as far per frame.
     "cdc-tau0.02": ("train_cdc.py", ["--tau", "0.02"]),
     "cdc-2x-lr": ("train_cdc.py", ["--lr-actor", "2e-4", "--lr-critic", "2e-3"]),
+    # The two Line winners of groups d and f together.
+    "cdc-own-obs-2-updates-per-100-frames": (
+        "train_cdc.py",
+        ["--policy-sees-observation", "--frames-per-update", "50"],
+    ),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),

@@ -117,6 +117,11 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "f",
         "directed messages and the policy sees its own observation",
     ),
+    "cdc-own-obs-2-updates-per-100-frames": (
+        "d+f",
+        "two updates after every 100 frames and the policy sees its own observation (the two "
+        "Line winners of groups d and f together)",
+    ),
     "cdc-mean-directed": (
         "ablation",
         "directed messages under the global average (equal weights let an agent count the "
