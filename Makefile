@@ -24,8 +24,9 @@ demo: $(STAMP)
 	@echo "== Training CDC on Formation for a few minutes =="
 	$(PY) examples/train_cdc.py --scenario formation --n-agents 4 --preset demo --out $(DEMO_OUT)
 
+# One worker per core; the Ray tests share one worker (xdist_group), so one local Ray runs at a time.
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadgroup
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow

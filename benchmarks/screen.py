@@ -283,7 +283,7 @@ def markdown(rows: list[dict]) -> str:
         "Line: episode termination and what its rollouts point to (shortfall.md), (g) action "
         "space; `ablation` rows replace the heat kernel; "
         "`a+b+d` (`cdc-paper-shapes`, the first defaults) changes all three network shapes and "
-        "the schedule at once.",
+        "the schedule at once; `d+f` combines a winner of (d) with one of (f).",
         "",
     ]
     return "\n".join(lines)

@@ -16,6 +16,8 @@ from scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--preset", "tiny"]
+# One worker runs all of them (`make test` uses --dist loadgroup): one local Ray at a time.
+pytestmark = pytest.mark.xdist_group("ray")
 
 
 def load(name: str):
