@@ -5,16 +5,13 @@ from __future__ import annotations
 import os
 
 import pytest
+import torch
 
 # `make test` spreads the tests over one pytest-xdist worker per core. Two torch threads per
 # process on shared cores slow everything many times over, so each worker, and every training
 # process a test starts (they inherit the environment), runs one thread.
 if "PYTEST_XDIST_WORKER" in os.environ:
     os.environ["OMP_NUM_THREADS"] = "1"
-
-import torch  # noqa: E402
-
-if "PYTEST_XDIST_WORKER" in os.environ:
     torch.set_num_threads(1)
 
 
