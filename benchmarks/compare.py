@@ -104,6 +104,15 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         "train_cdc.py",
         ["--policy-sees-observation", "--frames-per-update", "50"],
     ),
+    # Twice the updates of `cdc-2-updates-per-100-frames` at its compute: four of half its batch.
+    "cdc-4-updates-of-512-per-100-frames": (
+        "train_cdc.py",
+        ["--frames-per-update", "25", "--batch-size", "512"],
+    ),
+    "cdc-2x-lr-2-updates-per-100-frames": (
+        "train_cdc.py",
+        ["--lr-actor", "2e-4", "--lr-critic", "2e-3", "--frames-per-update", "50"],
+    ),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),

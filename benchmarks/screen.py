@@ -117,6 +117,16 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "f",
         "directed messages and the policy sees its own observation",
     ),
+    "cdc-4-updates-of-512-per-100-frames": (
+        "d",
+        "four updates of batch 512 after every 100 frames: twice the updates of two per 100 "
+        "frames at its compute (are more, smaller updates worth more per frame?)",
+    ),
+    "cdc-2x-lr-2-updates-per-100-frames": (
+        "d",
+        "two updates after every 100 frames with both learning rates doubled (the two Line gains "
+        "of group d together: bigger steps and more of them)",
+    ),
     "cdc-own-obs-2-updates-per-100-frames": (
         "d+f",
         "two updates after every 100 frames and the policy sees its own observation (the two "
