@@ -517,7 +517,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def pending_runs(args: argparse.Namespace) -> list[tuple[str, str, int, int, int]]:
-    """The grid's runs not yet recorded in ``runs.jsonl``, as (variant, scenario, N, seed, frames)."""
+    """The grid's runs not in ``runs.jsonl`` yet, as (variant, scenario, N, seed, frames)."""
     done = recorded()
     pending = []
     for scenario in args.scenarios:

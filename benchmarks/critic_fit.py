@@ -63,8 +63,8 @@ def table(results: dict, report_at: list[int]) -> str:
         lines.append("|---" * (len(report_at) + 1) + "|")
         for shape, per_step in shapes.items():
             cells = [
-                f"{statistics.mean(per_step[str(s)]):.3f} ({', '.join(f'{e:.3f}' for e in per_step[str(s)])})"
-                for s in report_at
+                f"{statistics.mean(errors):.3f} ({', '.join(f'{e:.3f}' for e in errors)})"
+                for errors in (per_step[str(s)] for s in report_at)
             ]
             lines.append(f"| {shape} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

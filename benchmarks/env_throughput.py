@@ -160,7 +160,8 @@ def main() -> None:
         for size, per_size in per_path.items():
             for name, entry in per_size.items():
                 print(
-                    f"{path:8s}{size:13s}{name:14s}{entry['env_steps_per_s_median']:>9d} env steps/s"
+                    f"{path:8s}{size:13s}{name:14s}"
+                    f"{entry['env_steps_per_s_median']:>9d} env steps/s"
                     f"  ratio {entry['ratio_to_simple_spread']:.2f}"
                 )
     print(f"worst ratio {worst:.2f} (target {TARGET_RATIO}); wrote {args.output}")

@@ -188,7 +188,8 @@ def print_table(rows: list[tuple], batch: int) -> None:
         scaled = "*" if ref_batch != batch else " "
         met = "-" if target is None else ("ok" if fast["median_ms"] <= target else "MISSED")
         print(
-            f"{n:>3} {fast['median_ms']:>11.2f} {fast['min_ms']:>8.2f} {forward['median_ms']:>8.2f} "
+            f"{n:>3} {fast['median_ms']:>11.2f} {fast['min_ms']:>8.2f} "
+            f"{forward['median_ms']:>8.2f} "
             f"{one['median_ms']:>9.2f} {reference_ms:>12.0f}{scaled} {speedup:>8.0f}x "
             f"{error:>9.1e} {met:>7}"
         )

@@ -1,4 +1,4 @@
-"""Shape or spacing: why trained Formation/Line runs miss success (see torchrl_cdc.analysis.shortfall).
+"""Shape or spacing: why trained Formation/Line runs miss success (torchrl_cdc.analysis.shortfall).
 
     python benchmarks/shortfall.py RUN_DIR [RUN_DIR ...] [--episodes 100]
         [--out benchmarks/results/shortfall.json]

@@ -1,4 +1,6 @@
-"""Train a baseline: ``python examples/train_baseline.py --algorithm {maddpg,ippo,ippo_heat_kernel} --scenario formation``.
+"""Train a baseline (MADDPG, IPPO, or IPPO with the heat-kernel communication layer).
+
+    python examples/train_baseline.py --algorithm maddpg --scenario formation
 
 Same flags and outputs as ``train_cdc.py`` (``--help`` lists them).
 """

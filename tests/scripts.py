@@ -1,4 +1,4 @@
-"""Import the repository's scripts (``benchmarks/``, ``examples/``), which are not package modules."""
+"""Import the repository's scripts (``benchmarks/``, ``examples/``): not package modules."""
 
 from __future__ import annotations
 

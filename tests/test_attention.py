@@ -1,4 +1,4 @@
-"""HeatKernelAttention / MessageWeighting: m_u = sum_v W_uv c_uv (paper Eq. 6) for all weightings."""
+"""HeatKernelAttention / MessageWeighting: m_u = sum_v W_uv c_uv (paper Eq. 6), every weighting."""
 
 from __future__ import annotations
 

@@ -58,7 +58,7 @@ def ensure_finite(values: Mapping[str, torch.Tensor]) -> None:
 
 
 def broadcast_group_flags(batch: TensorDictBase, group: str = GROUP) -> TensorDictBase:
-    """Copy the root ``done``/``terminated`` of ``next`` into ``group`` (see ``objectives.flags``)."""
+    """Copy the root ``done``/``terminated`` of ``next`` into ``group`` (``objectives.flags``)."""
     return broadcast_root_flags(
         batch, (group, "reward"), {(group, "done"): "done", (group, "terminated"): "terminated"}
     )
@@ -99,7 +99,7 @@ class Recipe(abc.ABC):
 
 @dataclass
 class OffPolicySchedule:
-    """The paper's schedule (Section 4.2): one update of ``batch_size`` per ``frames_per_update``."""
+    """The paper's schedule (Section 4.2): an update of ``batch_size`` per ``frames_per_update``."""
 
     batch_size: int = 1024
     frames_per_update: int = 100

@@ -75,7 +75,7 @@ def _auto_method(n: int, device: torch.device) -> AssignmentMethod:
 
 
 def matched_costs(cost: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
-    """``[..., N]`` cost of each row under the assignment ``cols`` from :func:`min_cost_assignment`."""
+    """``[..., N]`` cost of each row under ``cols``, as returned by :func:`min_cost_assignment`."""
     return cost.gather(-1, cols.unsqueeze(-1)).squeeze(-1)
 
 

@@ -246,7 +246,12 @@ class HeatKernelAttention(TensorDictModule):
         >>> module = HeatKernelAttention(weights_key=("agents", "heat_kernel"))
         >>> s = torch.rand(8, 4, 4)
         >>> td = TensorDict(
-        ...     {"agents": {"pairwise_message": torch.randn(8, 4, 4, 16), "connectivity": s + s.mT}},
+        ...     {
+        ...         "agents": {
+        ...             "pairwise_message": torch.randn(8, 4, 4, 16),
+        ...             "connectivity": s + s.mT,
+        ...         }
+        ...     },
         ...     batch_size=[8],
         ... )
         >>> module(td)["agents", "message"].shape

@@ -59,7 +59,8 @@ class PairwiseGraph(nn.Module):
         super().__init__()
         if observation_dim <= 0 or message_dim <= 0:
             raise ValueError(
-                f"observation_dim and message_dim must be positive, got {observation_dim}, {message_dim}"
+                "observation_dim and message_dim must be positive, "
+                f"got {observation_dim}, {message_dim}"
             )
         if not hidden_sizes:
             raise ValueError("hidden_sizes needs at least one layer")

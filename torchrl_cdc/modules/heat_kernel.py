@@ -251,7 +251,7 @@ class _HeatAtTimes(torch.autograd.Function):
 
 
 def _strength_grad(s: Tensor, grad_laplacian: Tensor) -> Tensor:
-    """Gradient with respect to ``s`` through ``L = I - A``, ``A_uv = r_u s_uv r_v``, ``r = d^-1/2``.
+    """Gradient with respect to ``s`` through ``L = I - A``, ``A_uv = r_u s_uv r_v``, r = d^-1/2.
 
     With ``dr_u = -r_u^3 dd_u / 2`` and a symmetric ``G = dF/dL``:
     ``dF/ds_ab = -G_ab r_a r_b + r_a^2 sum_v G_av A_av``. Isolated nodes (r = 0) get 0.
@@ -277,7 +277,7 @@ def _laplacian_grad(evals: Tensor, evecs: Tensor, times: Tensor, grad_heat: Tens
 
 
 def _laplacian_grad_block(evals: Tensor, evecs: Tensor, times: Tensor, grad_heat: Tensor) -> Tensor:
-    """``dL = U M U^T`` with ``M_ij = sum_uv G_uv U_ui U_vj f_uv[l_i, l_j]``, ``f_uv = exp(-T_uv .)``.
+    """``dL = U M U^T``, ``M_ij = sum_uv G_uv U_ui U_vj f_uv[l_i, l_j]``, ``f_uv = exp(-T_uv .)``.
 
     With ``X^(n)_ij = sum_uv U_ui [G_uv (-T_uv)^n exp(-T_uv l_i)] U_vj`` (O(N^3) each):
     ``M_ij = (X^(0)_ij - X^(0)_ji) / (l_i - l_j)`` for separated eigenvalues, and the Taylor

@@ -145,7 +145,8 @@ class PolicyHead(TensorDictModule):
         else:
             raise ValueError(
                 f"PolicyHead supports Bounded (continuous) and OneHot (discrete) action specs, got "
-                f"{type(action_spec).__name__}. For VMAS discrete actions pass categorical_actions=False."
+                f"{type(action_spec).__name__}. "
+                "For VMAS discrete actions pass categorical_actions=False."
             )
         if extra_in_keys:
             module = _Concatenated(module)

@@ -50,12 +50,14 @@ class CDCLoss(DDPGLoss):
         """Keys of the loss; defaults follow the ``"agents"`` group of VMAS and PettingZoo.
 
         Attributes:
-            state_action_value: the critic's output. Defaults to ``("agents", "state_action_value")``.
+            state_action_value: the critic's output.
+                Defaults to ``("agents", "state_action_value")``.
             reward: per-agent reward. Defaults to ``("agents", "reward")``.
             done, terminated: per-agent flags; when absent they are broadcast from ``"done"`` and
                 ``"terminated"`` at the root. Default to ``("agents", "done")`` and
                 ``("agents", "terminated")``.
-            priority: where the TD error is written for prioritised replay. Defaults to ``"td_error"``.
+            priority: where the TD error is written for prioritised replay.
+                Defaults to ``"td_error"``.
             action_preactivation: the actor's pre-activation penalised by ``action_penalty``
                 (logits for discrete heads). Defaults to ``("agents", "action_preactivation")``.
         """
@@ -126,7 +128,8 @@ class CDCLoss(DDPGLoss):
         if preactivation is None:
             if self.action_penalty:
                 raise KeyError(
-                    f"action_penalty needs the actor to write {self.tensor_keys.action_preactivation}"
+                    "action_penalty needs the actor to write "
+                    f"{self.tensor_keys.action_preactivation}"
                 )
             return loss, {}
         square = preactivation.pow(2).mean()
