@@ -113,6 +113,12 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         "train_cdc.py",
         ["--lr-actor", "2e-4", "--lr-critic", "2e-3", "--frames-per-update", "50"],
     ),
+    # The two best Line rows of group d together: four updates of 512, both rates doubled.
+    "cdc-2x-lr-4-updates-of-512-per-100-frames": (
+        "train_cdc.py",
+        ["--lr-actor", "2e-4", "--lr-critic", "2e-3", "--frames-per-update", "25"]
+        + ["--batch-size", "512"],
+    ),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),
     "cdc-no-action-penalty": ("train_cdc.py", ["--action-penalty", "0"]),

@@ -127,6 +127,11 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "two updates after every 100 frames with both learning rates doubled (the two Line gains "
         "of group d together: bigger steps and more of them)",
     ),
+    "cdc-2x-lr-4-updates-of-512-per-100-frames": (
+        "d",
+        "four updates of batch 512 after every 100 frames with both learning rates doubled (the "
+        "two best Line rows of group d together)",
+    ),
     "cdc-own-obs-2-updates-per-100-frames": (
         "d+f",
         "two updates after every 100 frames and the policy sees its own observation (the two "
