@@ -148,7 +148,7 @@ HEAT_KERNEL_RIVALS = {
 }
 # Screen winners confirmed at the paper's budget but not (yet) the default: judged against the
 # same targets, so the page says what a default change would give.
-CANDIDATE_DEFAULTS = ("cdc-2-updates-per-100-frames",)
+CANDIDATE_DEFAULTS = ("cdc-2-updates-per-100-frames", "cdc-4-updates-of-512-per-100-frames")
 # Issue 21: with 10 agents a global average can no longer see everyone usefully.
 SCALABLE_RIVALS = {("formation", 10): ("cdc-mean", "cdc-softmax")}
 
