@@ -53,6 +53,12 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "ippo": ("train_baseline.py", ["--algorithm", "ippo"]),
     # A probe of the baseline, not a paper ablation: IPPO with normalised advantages.
     "ippo-norm-adv": ("train_baseline.py", ["--algorithm", "ippo", "--normalize-advantage"]),
+    # MADDPG on CDC's candidate schedule (four updates of 512 per 100 frames), so that a CDC
+    # default on it is not compared against a baseline held to the paper's update rate.
+    "maddpg-4-updates-of-512-per-100-frames": (
+        "train_baseline.py",
+        ["--algorithm", "maddpg", "--frames-per-update", "25", "--batch-size", "512"],
+    ),
     # CDC's heat-kernel attention as the communication layer of IPPO's policy (a reuse of the
     # module, not a paper baseline); its grid: --algorithms ippo ippo-heat-kernel --frames 500000.
     "ippo-heat-kernel": ("train_baseline.py", ["--algorithm", "ippo_heat_kernel"]),
