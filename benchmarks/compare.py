@@ -45,6 +45,8 @@ EXTENDED_FROM = "extended_from.txt"
 # The stable-time grid before it became 0.2 (issue 19): the variants that name archived records
 # (results/archive/runs_v3_*, _v4_*, _v5_*) carry it, so that they rerun what those runs trained.
 EARLIER_GRID = ["--time-step", "0.05"]
+# The Line candidate schedule of issue 19: four updates of batch 512 after every 100 frames.
+FOUR_UPDATES_OF_512 = ["--frames-per-update", "25", "--batch-size", "512"]
 
 # variant name -> (entry point, flags)
 VARIANTS: dict[str, tuple[str, list[str]]] = {
@@ -57,7 +59,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     # default on it is not compared against a baseline held to the paper's update rate.
     "maddpg-4-updates-of-512-per-100-frames": (
         "train_baseline.py",
-        ["--algorithm", "maddpg", "--frames-per-update", "25", "--batch-size", "512"],
+        ["--algorithm", "maddpg", *FOUR_UPDATES_OF_512],
     ),
     # CDC's heat-kernel attention as the communication layer of IPPO's policy (a reuse of the
     # module, not a paper baseline); its grid: --algorithms ippo ippo-heat-kernel --frames 500000.
@@ -111,10 +113,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
         ["--policy-sees-observation", "--frames-per-update", "50"],
     ),
     # Twice the updates of `cdc-2-updates-per-100-frames` at its compute: four of half its batch.
-    "cdc-4-updates-of-512-per-100-frames": (
-        "train_cdc.py",
-        ["--frames-per-update", "25", "--batch-size", "512"],
-    ),
+    "cdc-4-updates-of-512-per-100-frames": ("train_cdc.py", FOUR_UPDATES_OF_512),
     "cdc-2x-lr-2-updates-per-100-frames": (
         "train_cdc.py",
         ["--lr-actor", "2e-4", "--lr-critic", "2e-3", "--frames-per-update", "50"],
@@ -122,8 +121,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     # The two best Line rows of group d together: four updates of 512, both rates doubled.
     "cdc-2x-lr-4-updates-of-512-per-100-frames": (
         "train_cdc.py",
-        ["--lr-actor", "2e-4", "--lr-critic", "2e-3", "--frames-per-update", "25"]
-        + ["--batch-size", "512"],
+        ["--lr-actor", "2e-4", "--lr-critic", "2e-3", *FOUR_UPDATES_OF_512],
     ),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),
