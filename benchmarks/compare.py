@@ -45,7 +45,10 @@ EXTENDED_FROM = "extended_from.txt"
 # The stable-time grid before it became 0.2 (issue 19): the variants that name archived records
 # (results/archive/runs_v3_*, _v4_*, _v5_*) carry it, so that they rerun what those runs trained.
 EARLIER_GRID = ["--time-step", "0.05"]
-# The Line candidate schedule of issue 19: four updates of batch 512 after every 100 frames.
+# The paper's schedule, one update of batch 1024 after every 100 frames: CDC's default until it
+# became four updates of 512 (issue 19), and still MADDPG's. The variants that name records made
+# on it carry it.
+PAPER_SCHEDULE = ["--frames-per-update", "100", "--batch-size", "1024"]
 FOUR_UPDATES_OF_512 = ["--frames-per-update", "25", "--batch-size", "512"]
 
 # variant name -> (entry point, flags)
@@ -55,8 +58,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "ippo": ("train_baseline.py", ["--algorithm", "ippo"]),
     # A probe of the baseline, not a paper ablation: IPPO with normalised advantages.
     "ippo-norm-adv": ("train_baseline.py", ["--algorithm", "ippo", "--normalize-advantage"]),
-    # MADDPG on CDC's candidate schedule (four updates of 512 per 100 frames), so that a CDC
-    # default on it is not compared against a baseline held to the paper's update rate.
+    # MADDPG on CDC's schedule (four updates of 512 per 100 frames), so that CDC is not compared
+    # only against a baseline held to the paper's update rate.
     "maddpg-4-updates-of-512-per-100-frames": (
         "train_baseline.py",
         ["--algorithm", "maddpg", *FOUR_UPDATES_OF_512],
@@ -88,15 +91,20 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc-paper-shapes": (
         "train_cdc.py",
         ["--strength-hidden-sizes", "64,64", "--no-critic-encoder", "--critic-head-sizes", "64"]
-        + ["--steps-per-batch", "10", *EARLIER_GRID],
+        + ["--steps-per-batch", "10", *EARLIER_GRID, *PAPER_SCHEDULE],
     ),
-    **{
-        f"cdc-time-step{step}": ("train_cdc.py", ["--time-step", str(step)])
-        for step in (0.01, 0.05)
-    },
-    "cdc-10-updates-per-1000-frames": ("train_cdc.py", ["--steps-per-batch", "10", *EARLIER_GRID]),
+    "cdc-time-step0.01": ("train_cdc.py", ["--time-step", "0.01"]),
+    # The defaults before the 0.2 grid and four updates of 512: what the archived v5 records ran.
+    "cdc-time-step0.05": ("train_cdc.py", [*EARLIER_GRID, *PAPER_SCHEDULE]),
+    "cdc-10-updates-per-1000-frames": (
+        "train_cdc.py",
+        ["--steps-per-batch", "10", *EARLIER_GRID, *PAPER_SCHEDULE],
+    ),
     "cdc-grad-clip0.5": ("train_cdc.py", ["--max-grad-norm", "0.5"]),
-    "cdc-2-updates-per-100-frames": ("train_cdc.py", ["--frames-per-update", "50"]),
+    "cdc-2-updates-per-100-frames": (
+        "train_cdc.py",
+        ["--frames-per-update", "50", "--batch-size", "1024"],
+    ),
     # Twice the updates at the paper's samples per frame: each of the two updates draws half
     # the paper's batch, so an update costs about half and the run about the defaults' time.
     "cdc-2-updates-of-512-per-100-frames": (
@@ -110,18 +118,12 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     # The two Line winners of groups d and f together.
     "cdc-own-obs-2-updates-per-100-frames": (
         "train_cdc.py",
-        ["--policy-sees-observation", "--frames-per-update", "50"],
+        ["--policy-sees-observation", "--frames-per-update", "50", "--batch-size", "1024"],
     ),
-    # Twice the updates of `cdc-2-updates-per-100-frames` at its compute: four of half its batch.
-    "cdc-4-updates-of-512-per-100-frames": ("train_cdc.py", FOUR_UPDATES_OF_512),
     "cdc-2x-lr-2-updates-per-100-frames": (
         "train_cdc.py",
-        ["--lr-actor", "2e-4", "--lr-critic", "2e-3", "--frames-per-update", "50"],
-    ),
-    # The two best Line rows of group d together: four updates of 512, both rates doubled.
-    "cdc-2x-lr-4-updates-of-512-per-100-frames": (
-        "train_cdc.py",
-        ["--lr-actor", "2e-4", "--lr-critic", "2e-3", *FOUR_UPDATES_OF_512],
+        ["--lr-actor", "2e-4", "--lr-critic", "2e-3", "--frames-per-update", "50"]
+        + ["--batch-size", "1024"],
     ),
     # Throughput, not a screen candidate: the learning check of TrainConfig.precision.
     "cdc-bfloat16": ("train_cdc.py", ["--precision", "bfloat16"]),
@@ -166,16 +168,43 @@ EARLIER_SCHEDULE = {
     "cdc-time-step0.2": ["--time-step", "0.2"],
     "cdc-sigma-anneal0.1": [*VARIANTS["cdc-sigma-anneal0.1"][1], *EARLIER_GRID],
 }
+# Rows measured on the paper's schedule (one update of 1024 per 100 frames), the defaults' until
+# issue 19's four updates of 512: `{name}-paper-schedule` reruns them.
+PAPER_SCHEDULE_ROWS = (
+    "cdc",
+    "cdc-mean",
+    "cdc-softmax",
+    "cdc-directed",
+    "cdc-own-obs",
+    "cdc-directed-own-obs",
+    "cdc-mean-directed",
+    "cdc-terminate-on-success",
+    "cdc-actor-lr3e-4",
+    "cdc-2x-lr",
+    "cdc-bfloat16",
+)
 VARIANTS.update(
     {
-        f"{name}-time-step0.05": ("train_cdc.py", [*VARIANTS[name][1], *EARLIER_GRID])
+        f"{name}-time-step0.05": (
+            "train_cdc.py",
+            [*VARIANTS[name][1], *EARLIER_GRID, *PAPER_SCHEDULE],
+        )
         for name in EARLIER_GRID_ROWS
     }
 )
 VARIANTS.update(
     {
-        f"{name}-10-per-1000": ("train_cdc.py", [*flags, "--steps-per-batch", "10"])
+        f"{name}-10-per-1000": (
+            "train_cdc.py",
+            [*flags, "--steps-per-batch", "10", *PAPER_SCHEDULE],
+        )
         for name, flags in EARLIER_SCHEDULE.items()
+    }
+)
+VARIANTS.update(
+    {
+        f"{name}-paper-schedule": ("train_cdc.py", [*VARIANTS[name][1], *PAPER_SCHEDULE])
+        for name in PAPER_SCHEDULE_ROWS
     }
 )
 BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}

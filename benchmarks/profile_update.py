@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import write_result  # noqa: E402
 
-from torchrl_cdc.algorithms import CDCConfig, CDCRecipe  # noqa: E402
+from torchrl_cdc.algorithms import CDCConfig, CDCRecipe, OffPolicySchedule  # noqa: E402
 from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
 from torchrl_cdc.envs import make_env  # noqa: E402
 from torchrl_cdc.training.config import PRECISIONS, update_autocast  # noqa: E402
@@ -32,7 +32,8 @@ from torchrl_cdc.training.config import PRECISIONS, update_autocast  # noqa: E40
 def filled_recipe(n_agents: int, scenario: str) -> CDCRecipe:
     torch.manual_seed(0)
     env = make_env(scenario, n_agents, 100, seed=0)
-    recipe = CDCRecipe(env, CDCConfig())
+    # The paper's batch of 1024, which issue 20's targets are on (CDC's default is four of 512).
+    recipe = CDCRecipe(env, CDCConfig(schedule=OffPolicySchedule()))
     rollout = env.rollout(21, recipe.collector_policy, break_when_any_done=False)
     recipe.replay_buffer.extend(broadcast_group_flags(rollout.select(*TRANSITION_KEYS).reshape(-1)))
     return recipe

@@ -146,9 +146,9 @@ HEAT_KERNEL_RIVALS = {
     ("formation", 4): ("cdc-mean", "cdc-softmax", "cdc-knn", "cdc-mlp-critic"),
     ("line", 4): ("cdc-mean",),
 }
-# Screen winners confirmed at the paper's budget but not (yet) the default: judged against the
-# same targets, so the page says what a default change would give.
-CANDIDATE_DEFAULTS = ("cdc-2-updates-per-100-frames", "cdc-4-updates-of-512-per-100-frames")
+# CDC on other schedules at the paper's budget, judged against the same targets: the paper's
+# (the default before four updates of 512) and two updates of 1024 per 100 frames.
+OTHER_SCHEDULES = ("cdc-paper-schedule", "cdc-2-updates-per-100-frames")
 # Issue 21: with 10 agents a global average can no longer see everyone usefully.
 SCALABLE_RIVALS = {("formation", 10): ("cdc-mean", "cdc-softmax")}
 
@@ -182,11 +182,11 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
             f"on every seed: {success_verdict(cdc, mean_target, seed_floor)}."
         )
         lines += rival_lines(cdc, runs, task, n_agents, HEAT_KERNEL_RIVALS[(task, n_agents)])
-        for candidate in CANDIDATE_DEFAULTS:
-            tried = runs_of(runs, task, n_agents, candidate)
+        for schedule in OTHER_SCHEDULES:
+            tried = runs_of(runs, task, n_agents, schedule)
             if tried:
                 lines.append(
-                    f"  - with `{candidate}` (a candidate, not the default): "
+                    f"  - with `{schedule}` (another schedule, not the default): "
                     f"{success_verdict(tried, mean_target, seed_floor)}."
                 )
     return lines + [""]
@@ -443,7 +443,10 @@ INTRODUCTION = [
     "rest once at the optimum in [rest_probe.md](rest_probe.md); team-size transfer in",
     "[team_size_transfer.md](team_size_transfer.md). Columns: `time` is the first step at which",
     "every agent is within 0.05 of its target (50, the horizon, when it never is); `success` the",
-    "share of episodes that got there.",
+    "share of episodes that got there. `cdc` rows are CDC's defaults (four updates of batch 512",
+    "after every 100 frames); a row ending in `-paper-schedule` is CDC on the paper's schedule",
+    "(one update of 1024), the default before, whose runs the analyses above name `cdc_…` (their",
+    "names when they were analysed).",
     "",
 ]
 

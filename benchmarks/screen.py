@@ -34,8 +34,15 @@ from torchrl_cdc.training.loggers import read_curves  # noqa: E402
 CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc": (
         "defaults",
-        "one linear phi_s; critic with Linear+ReLU encoder and linear Q head; one update after "
-        "every 100 frames; stable-time grid spaced 0.2",
+        "one linear phi_s; critic with Linear+ReLU encoder and linear Q head; four updates of "
+        "batch 512 after every 100 frames; stable-time grid spaced 0.2",
+    ),
+    "cdc-paper-schedule": (
+        "d",
+        "one update of batch 1024 after every 100 frames (the paper's schedule and the defaults' "
+        "before four of 512, which were the row `cdc-4-updates-of-512-per-100-frames`; the rows "
+        "ending in `-paper-schedule` are one change from it, and the other (d) rows name their "
+        "schedule in full)",
     ),
     "cdc-mean": ("ablation", "global average instead of the heat kernel (Eq. 6's H)"),
     "cdc-deep-phis": ("a", "phi_s with two hidden layers of 64 (the paper's text)"),
@@ -48,8 +55,9 @@ CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc-time-step0.01": ("c", "stable-time grid spaced 0.01"),
     "cdc-time-step0.05": (
         "c",
-        "stable-time grid spaced 0.05 (the previous default, with H_uu = 0.95 on every graph; the "
-        "rows ending in `-time-step0.05` are one change from it)",
+        "stable-time grid spaced 0.05 on the paper's schedule (the defaults before the 0.2 grid, "
+        "with H_uu = 0.95 on every graph; the rows ending in `-time-step0.05` are one change from "
+        "it)",
     ),
     "cdc-integer-times": ("c", "stable-time grid on integer times"),
     "cdc-10-updates-per-1000-frames": (
@@ -117,20 +125,10 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "f",
         "directed messages and the policy sees its own observation",
     ),
-    "cdc-4-updates-of-512-per-100-frames": (
-        "d",
-        "four updates of batch 512 after every 100 frames: twice the updates of two per 100 "
-        "frames at its compute (are more, smaller updates worth more per frame?)",
-    ),
     "cdc-2x-lr-2-updates-per-100-frames": (
         "d",
         "two updates after every 100 frames with both learning rates doubled (the two Line gains "
         "of group d together: bigger steps and more of them)",
-    ),
-    "cdc-2x-lr-4-updates-of-512-per-100-frames": (
-        "d",
-        "four updates of batch 512 after every 100 frames with both learning rates doubled (the "
-        "two best Line rows of group d together)",
     ),
     "cdc-own-obs-2-updates-per-100-frames": (
         "d+f",
@@ -143,6 +141,13 @@ CANDIDATES: dict[str, tuple[str, str]] = {
         "senders ahead of it exactly; a diagnostic of the heat kernel's uneven weights)",
     ),
 }
+CANDIDATES.update(
+    {
+        f"{name}-paper-schedule": (group, f"{change}, on the paper's schedule")
+        for name, (group, change) in CANDIDATES.items()
+        if name in compare.PAPER_SCHEDULE_ROWS and name != "cdc"
+    }
+)
 CANDIDATES.update(
     {
         f"{name}-time-step0.05": (
@@ -258,7 +263,8 @@ def markdown(rows: list[dict]) -> str:
         f"then each seed) at 1M and 1.5M frames, the first evaluation above "
         f"{PLATEAU_THRESHOLD['formation']} (plateau escape) and the success of the 1.5M "
         f"evaluation (50 episodes). Seeds {list(SCREEN_SEEDS)}; each "
-        "row but `cdc-paper-shapes` changes one thing from the defaults (`cdc`). Why the "
+        "row but `cdc-paper-shapes` changes one thing from the defaults (`cdc`) or from the "
+        "earlier defaults its `change` names. Why the "
         "failing runs miss success (shape or spacing): [shortfall.md](shortfall.md).",
         "",
     ]

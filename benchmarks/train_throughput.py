@@ -1,7 +1,9 @@
 """End-to-end CDC training throughput (frames/s) on Formation with the paper's schedule.
 
 Runs the real trainer (collector, replay buffer, one update of 1024 per 100 frames, soft
-target updates) for a short budget after a small warm-up, for each team size, several times,
+target updates; CDC trains by default with four of 512, ``CDC_SCHEDULE``, but the throughput
+targets are on the paper's schedule, so both algorithms get it explicitly here) for a short
+budget after a small warm-up, for each team size, several times,
 and writes the medians to ``benchmarks/results/train_throughput.json``. Both CDC and its
 in-run reference, MADDPG, collect as CDC's training does by default (``CDCRecipe.train_defaults``:
 100 envs x 1 step between updates) unless ``--steps-per-batch`` says otherwise. The headline is
@@ -64,7 +66,7 @@ def measure(
         device=device,
         precision=precision,
     )
-    schedule = OffPolicySchedule(warmup_frames=2_000)
+    schedule = OffPolicySchedule(warmup_frames=2_000)  # the paper's batch and update rate
     if algorithm == "cdc":
         algo, recipe_cls = CDCConfig(weighting=weighting, schedule=schedule), CDCRecipe
     else:

@@ -159,18 +159,18 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     assert "- line, N = 4: no CDC run yet." in lines
 
 
-def test_a_candidate_default_is_judged_against_the_same_targets(tmp_path):
-    candidate = "cdc-2-updates-per-100-frames"
+def test_another_schedule_is_judged_against_the_same_targets(tmp_path):
+    candidate = "cdc-paper-schedule"
     cdc = [record("cdc", seed, 0.4) for seed in range(3)]
     lines = write_records(tmp_path, cdc)
     assert not any(candidate in line for line in lines)
     tried = [record(candidate, seed, success) for seed, success in enumerate((1.0, 0.9))]
     lines = write_records(tmp_path, [*cdc, *tried])
-    line = target_line(lines, f"- with `{candidate}` (a candidate, not the default)")
+    line = target_line(lines, f"- with `{candidate}` (another schedule, not the default)")
     assert line.endswith(": holds (provisional); 0.95 ± 0.05 (2 of 3 seeds) (seeds: 1.00, 0.90).")
     tried.append(record(candidate, 2, 0.6))
     lines = write_records(tmp_path, [*cdc, *tried])
-    line = target_line(lines, f"- with `{candidate}` (a candidate, not the default)")
+    line = target_line(lines, f"- with `{candidate}` (another schedule, not the default)")
     assert ": does not hold; " in line and "(seeds: 1.00, 0.90, 0.60)" in line
     formation = target_line(lines, "- formation, N = 4, success ≥ 0.9")
     assert ": does not hold; 0.40 ± 0.00" in formation  # the default's verdict is its own

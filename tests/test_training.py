@@ -352,6 +352,34 @@ def test_each_recipe_collects_with_its_own_default_schedule(
 
 
 @pytest.mark.parametrize(
+    ("algorithms", "argv", "batch_size", "frames_per_update"),
+    [
+        (["cdc"], [], 512, 25),  # CDC: four updates of 512 after every 100 frames
+        (["cdc"], ["--frames-per-update", "100", "--batch-size", "1024"], 1024, 100),
+        (["maddpg", "ippo"], ["--algorithm", "maddpg"], 1024, 100),  # the paper's
+    ],
+)
+def test_each_off_policy_recipe_updates_on_its_own_default_schedule(
+    tmp_path, algorithms, argv, batch_size, frames_per_update
+):
+    args = cli.build_parser(algorithms, "test").parse_args([*argv, "--out", str(tmp_path / "r")])
+    schedule = cli._new_trainer(args, algorithms, "test").recipe.schedule
+    assert (schedule.batch_size, schedule.frames_per_update) == (batch_size, frames_per_update)
+    saved = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert saved["algorithm_config"]["schedule"]["batch_size"] == batch_size
+
+
+def test_a_cdc_run_saved_on_the_papers_schedule_resumes_on_it(tmp_path):
+    from torchrl_cdc.training.run_loader import load_run_configs
+
+    out = tmp_path / "r"
+    argv = ["--frames-per-update", "100", "--batch-size", "1024", "--out", str(out)]
+    cli._new_trainer(cli.build_parser(["cdc"], "test").parse_args(argv), ["cdc"], "test")
+    _, _, config, _ = load_run_configs(out)
+    assert (config.schedule.batch_size, config.schedule.frames_per_update) == (1024, 100)
+
+
+@pytest.mark.parametrize(
     ("recipe", "steps_per_batch", "expected"),
     [("cdc", None, 1), ("cdc", 10, 10), ("maddpg", None, 10), ("ippo", None, 60)],
 )
