@@ -10,7 +10,7 @@ from torchrl_cdc.algorithms.base import (
     OffPolicySchedule,
     Recipe,
 )
-from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
+from torchrl_cdc.algorithms.cdc import CDC_SCHEDULE, CDCConfig, CDCRecipe
 from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
 from torchrl_cdc.algorithms.ippo_heat_kernel import IPPOHeatKernelConfig, IPPOHeatKernelRecipe
 from torchrl_cdc.algorithms.maddpg import MADDPGConfig, MADDPGRecipe
@@ -32,6 +32,7 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
 __all__ = [
     "ALGORITHMS",
     "AlgorithmSpec",
+    "CDC_SCHEDULE",
     "CDCConfig",
     "CDCRecipe",
     "IPPOConfig",
