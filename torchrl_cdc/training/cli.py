@@ -39,6 +39,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "final_eval_episodes": 4,
         "warmup_frames": 500,
         "batch_size": 64,
+        "frames_per_update": 100,
         "progress_bar": False,
     },
 }
