@@ -23,7 +23,7 @@ from torchrl_cdc.training.run_loader import load_run_configs
 from torchrl_cdc.training.trainer import Trainer
 
 PRESETS: dict[str, dict[str, Any]] = {
-    # A few minutes on a 2-core CPU, enough to see CDC learn Formation.
+    # Enough frames to see CDC's Formation reward leave its plateau.
     "demo": {
         "frames": 300_000,
         "eval_every": 50_000,
