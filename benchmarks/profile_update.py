@@ -6,12 +6,19 @@ operators and the mean wall time per update to ``benchmarks/results/profile_upda
 (``profile_update_N<n>_bfloat16.json`` with ``--precision bfloat16``: the update under autocast,
 as ``TrainConfig.precision`` runs it).
 
+With ``--batch-sizes``, it times updates of each batch size instead (interleaved, medians) and
+fits ``ms = fixed + per_sample * batch`` (``update_cost_by_batch_N<n>.json``): the part of an
+update that does not shrink with the batch, which decides what four updates of 512 (CDC's
+default schedule) cost against one of 1024.
+
     python benchmarks/profile_update.py --n-agents 4 10 [--precision bfloat16]
+    python benchmarks/profile_update.py --n-agents 4 --batch-sizes 64 256 512 1024
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -29,11 +36,11 @@ from torchrl_cdc.envs import make_env  # noqa: E402
 from torchrl_cdc.training.config import PRECISIONS, update_autocast  # noqa: E402
 
 
-def filled_recipe(n_agents: int, scenario: str) -> CDCRecipe:
+def filled_recipe(n_agents: int, scenario: str, batch_size: int = 1024) -> CDCRecipe:
     torch.manual_seed(0)
     env = make_env(scenario, n_agents, 100, seed=0)
-    # The paper's batch of 1024, which issue 20's targets are on (CDC's default is four of 512).
-    recipe = CDCRecipe(env, CDCConfig(schedule=OffPolicySchedule()))
+    # By default the paper's batch of 1024, which issue 20's targets are on.
+    recipe = CDCRecipe(env, CDCConfig(schedule=OffPolicySchedule(batch_size=batch_size)))
     rollout = env.rollout(21, recipe.collector_policy, break_when_any_done=False)
     recipe.replay_buffer.extend(broadcast_group_flags(rollout.select(*TRANSITION_KEYS).reshape(-1)))
     return recipe
@@ -46,7 +53,12 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--top", type=int, default=20)
     parser.add_argument("--precision", choices=PRECISIONS, default="float32")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", help="time these instead")
     args = parser.parse_args()
+    if args.batch_sizes:
+        for n_agents in args.n_agents:
+            cost_by_batch(n_agents, args.scenario, args.batch_sizes, args.updates)
+        return
     suffix = "" if args.precision == "float32" else f"_{args.precision}"
     for n_agents in args.n_agents:
         recipe = filled_recipe(n_agents, args.scenario)
@@ -67,6 +79,36 @@ def main() -> None:
         print(f"N={n_agents}: {per_update_ms:.1f} ms per update; wrote {path}")
         for row in top[:10]:
             print(f"  {row['self_cpu_share']:6.1%}  {row['op']}")
+
+
+def cost_by_batch(n_agents: int, scenario: str, batch_sizes: list[int], updates: int) -> None:
+    recipes = {batch: filled_recipe(n_agents, scenario, batch) for batch in batch_sizes}
+    for recipe in recipes.values():
+        ms_per_update(recipe, 3)  # warm-up: allocator, oneDNN primitives
+    timings: dict[int, list[float]] = {batch: [] for batch in batch_sizes}
+    for _ in range(updates):  # interleaved, so every batch size sees the same background
+        for batch, recipe in recipes.items():
+            timings[batch].append(ms_per_update(recipe, 1))
+    medians = {batch: statistics.median(values) for batch, values in timings.items()}
+    fit = statistics.linear_regression(list(medians), list(medians.values()))
+    per_100_frames = {
+        "one_update_of_1024_ms": round(medians[1024], 2) if 1024 in medians else None,
+        "four_updates_of_512_ms": round(4 * medians[512], 2) if 512 in medians else None,
+    }
+    path = write_result(
+        f"update_cost_by_batch_N{n_agents}.json",
+        {
+            "scenario": scenario,
+            "n_agents": n_agents,
+            "updates_per_batch_size": updates,
+            "median_ms_per_update": {str(batch): round(ms, 2) for batch, ms in medians.items()},
+            "fit_fixed_ms": round(fit.intercept, 2),
+            "fit_ms_per_sample": round(fit.slope, 4),
+            "update_time_per_100_frames": per_100_frames,
+        },
+    )
+    print(f"N={n_agents}: {medians}; fixed {fit.intercept:.1f} ms + {fit.slope:.3f} ms/sample")
+    print(f"wrote {path}")
 
 
 def ms_per_update(recipe: CDCRecipe, updates: int) -> float:
