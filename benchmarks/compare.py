@@ -49,6 +49,7 @@ EARLIER_GRID = ["--time-step", "0.05"]
 # became four updates of 512 (issue 19), and still MADDPG's. The variants that name records made
 # on it carry it.
 PAPER_SCHEDULE = ["--frames-per-update", "100", "--batch-size", "1024"]
+# CDC's default schedule (``CDC_SCHEDULE``) as flags, for the recipes that default to the paper's.
 FOUR_UPDATES_OF_512 = ["--frames-per-update", "25", "--batch-size", "512"]
 
 # variant name -> (entry point, flags)
