@@ -5,6 +5,9 @@ They train for real and take minutes to tens of minutes on a 2-core CPU.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
 
 from torchrl_cdc.envs import evaluate, make_env
@@ -26,8 +29,15 @@ def test_demo_budget_learns_formation(tmp_path):
 
 
 def test_formation_success_at_paper_budget(tmp_path):
-    """Issue target: success >= 0.9 on Formation N=4 within 2.5M frames (about 30-90 min)."""
-    report = cli.main(
-        ["cdc"], "slow test", ["--scenario", "formation", "--out", str(tmp_path / "full")]
-    )
+    """Issue target: success >= 0.9 on Formation N=4 within 2.5M frames (the default budget).
+
+    On a machine whose sessions are shorter than the run, set ``CDC_SLOW_RUN_DIR``: the run
+    lives there, and the next invocation resumes it instead of starting over.
+    """
+    run_dir = Path(os.environ.get("CDC_SLOW_RUN_DIR") or tmp_path / "full")
+    if (run_dir / "config.json").exists():
+        argv = ["--resume", str(run_dir)]
+    else:
+        argv = ["--scenario", "formation", "--out", str(run_dir)]
+    report = cli.main(["cdc"], "slow test", argv)
     assert report["metrics"]["success"]["mean"] >= 0.9
