@@ -333,6 +333,23 @@ def test_one_loader_rebuilds_a_run_for_any_team_size_and_falls_back_to_last(tmp_
         make_run_env(tmp_path, 3, seed=0)
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the fallback of a CPU-only machine")
+def test_a_run_trained_on_cuda_evaluates_on_a_cpu_only_machine(tmp_path):
+    from torchrl_cdc.training.evaluation import evaluate_run
+
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    config = json.loads((out / "config.json").read_text())
+    config["train"]["device"] = "cuda:0"
+    (out / "config.json").write_text(json.dumps(config))
+    with pytest.warns(UserWarning, match="trained on 'cuda:0'.*loading it on the CPU"):
+        result = evaluate_run(out, episodes=2)
+    assert result["episodes"] == 2
+    # An explicit device is taken as given.
+    with pytest.raises((RuntimeError, AssertionError)):
+        evaluate_run(out, episodes=2, device="cuda:0")
+
+
 @pytest.mark.parametrize(
     ("algorithms", "argv", "steps_per_batch"),
     [

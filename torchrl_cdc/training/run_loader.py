@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import typing
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,6 +71,23 @@ class LoadedRun:
     recipe: Recipe | None = None
 
 
+def run_device(train_config: TrainConfig, device: str | None = None) -> str:
+    """``device``, else the run's own; a CUDA run loads on the CPU where CUDA is unavailable.
+
+    So a policy trained on a GPU can be evaluated and analysed on a laptop without flags.
+    """
+    if device is not None:
+        return device
+    if torch.device(train_config.device).type == "cuda" and not torch.cuda.is_available():
+        warnings.warn(
+            f"the run was trained on {train_config.device!r}, which is unavailable here; "
+            "loading it on the CPU",
+            stacklevel=3,
+        )
+        return "cpu"
+    return train_config.device
+
+
 def load_run(
     run_dir: str | Path,
     env: EnvBase,
@@ -90,7 +108,7 @@ def load_run(
     """
     run_dir = Path(run_dir)
     algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
-    device = device or train_config.device
+    device = run_device(train_config, device)
     path = run_dir / "checkpoints" / checkpoint
     if not path.is_file():
         path = run_dir / "checkpoints" / "last.pt"
@@ -128,4 +146,5 @@ def make_run_env(
 ) -> EnvBase:
     """An env with the run's own task settings (optionally another team size or device)."""
     _, train_config, _, _ = load_run_configs(run_dir)
+    device = run_device(train_config, device)
     return train_config.env_factory(num_envs, seed, n_agents=n_agents, device=device)()
