@@ -71,7 +71,9 @@ class LoadedRun:
     recipe: Recipe | None = None
 
 
-def run_device(train_config: TrainConfig, device: str | None = None) -> str:
+def run_device(
+    train_config: TrainConfig, device: str | torch.device | None = None
+) -> str | torch.device:
     """``device``, else the run's own; a CUDA run loads on the CPU where CUDA is unavailable.
 
     So a policy trained on a GPU can be evaluated and analysed on a laptop without flags.
@@ -108,7 +110,9 @@ def load_run(
     """
     run_dir = Path(run_dir)
     algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
-    device = run_device(train_config, device)
+    # The env's device, unless told otherwise: the policy acts in it, and the fallback of
+    # run_device was already decided (and warned about) when the env was made.
+    device = run_device(train_config, device if device is not None else env.device)
     path = run_dir / "checkpoints" / checkpoint
     if not path.is_file():
         path = run_dir / "checkpoints" / "last.pt"
