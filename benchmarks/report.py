@@ -445,8 +445,8 @@ INTRODUCTION = [
     "every agent is within 0.05 of its target (50, the horizon, when it never is); `success` the",
     "share of episodes that got there. `cdc` rows are CDC's defaults (four updates of batch 512",
     "after every 100 frames); a row ending in `-paper-schedule` is CDC on the paper's schedule",
-    "(one update of 1024), the default before, whose runs the analyses above name `cdc_…` (their",
-    "names when they were analysed).",
+    "(one update of 1024), the default before; the analyses of its runs, made when they were",
+    "named `cdc_…`, are in [archive/](archive/README.md).",
     "",
 ]
 
