@@ -13,13 +13,19 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from torchrl_cdc.objectives import CDCLoss
 from torchrl_cdc.training import cli
 from torchrl_cdc.training.buffer_io import replay_buffer_state
-from torchrl_cdc.training.checkpoint import load_checkpoint
+from torchrl_cdc.training.checkpoint import (
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
 from torchrl_cdc.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,3 +203,32 @@ def test_a_run_killed_before_its_first_checkpoint_starts_again_on_resume(tmp_pat
     assert "before its first checkpoint" in capsys.readouterr().out
     assert report["frames"] == 3_000
     assert_logs_increase_in_frames(out)
+
+
+def _draws() -> tuple:
+    cuda = torch.cuda.is_available()
+    return (
+        torch.rand(3).tolist(),
+        torch.rand(3, device="cuda").tolist() if cuda else None,
+        np.random.rand(3).tolist(),
+        random.random(),
+    )
+
+
+@pytest.mark.parametrize(
+    "map_location",
+    [
+        "cpu",
+        pytest.param(
+            "cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+        ),
+    ],
+)
+def test_every_generator_resumes_from_a_checkpoint(tmp_path, map_location):
+    """A resume draws what the run would have drawn, also when the checkpoint is mapped to the
+    run's CUDA device (the generators take CPU states only)."""
+    save_checkpoint(tmp_path / "last.pt", {"rng": rng_state()})
+    expected = _draws()
+    state = load_checkpoint(tmp_path / "last.pt", map_location=map_location)
+    set_rng_state(state["rng"])
+    assert _draws() == expected

@@ -20,7 +20,7 @@ import torch
 def rng_state() -> dict[str, Any]:
     kind, keys, pos, has_gauss, cached = np.random.get_state()
     version, internal, gauss = random.getstate()
-    return {
+    state = {
         "torch": torch.get_rng_state(),
         "numpy": {
             "kind": kind,
@@ -31,15 +31,28 @@ def rng_state() -> dict[str, Any]:
         },
         "python": {"version": version, "internal": list(internal), "gauss": gauss},
     }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
+    """Restore what :func:`rng_state` saved.
+
+    The generator states are read back on the CPU whatever ``map_location`` the checkpoint was
+    loaded with (a run resumed on CUDA maps every tensor there, and the generators only take CPU
+    byte tensors). CUDA generators are restored where the checkpoint has them and CUDA is
+    available, one per device present in both; a CPU-only resume of a CUDA run skips them.
+    """
+    torch.set_rng_state(state["torch"].cpu())
+    if "cuda" in state and torch.cuda.is_available():
+        for device, cuda_state in enumerate(state["cuda"][: torch.cuda.device_count()]):
+            torch.cuda.set_rng_state(cuda_state.cpu(), device)
     numpy_state = state["numpy"]
     np.random.set_state(
         (
             numpy_state["kind"],
-            numpy_state["keys"].numpy().astype(np.uint32),
+            numpy_state["keys"].cpu().numpy().astype(np.uint32),
             numpy_state["pos"],
             numpy_state["has_gauss"],
             numpy_state["cached"],
