@@ -170,3 +170,40 @@ def test_action_penalty_needs_the_preactivation_and_a_non_negative_weight():
     loss.set_keys(action_preactivation=("agents", "missing"))
     with pytest.raises(KeyError, match="action_penalty"):
         loss(make_batch())
+
+
+def _repack_like_cudnn(keep_version: bool):
+    """What cuDNN's ``flatten_parameters`` does on CUDA: copy the weights the module holds into a
+    new buffer and point those tensors at it (on the CPU the real one is a no-op). Whether the
+    weights' version counter moves is left open, so both are tested."""
+
+    def repack(lstm: torch.nn.LSTM) -> None:
+        with torch.no_grad():
+            for weight in lstm._flat_weights:
+                version = weight._version
+                weight.set_(weight.clone())
+                if keep_version:
+                    torch._C._autograd._unsafe_set_version_counter((weight,), (version,))
+
+    return repack
+
+
+@pytest.mark.parametrize("keep_version", [True, False])
+def test_the_actor_loss_reads_the_live_critic_when_the_lstm_repacks_its_weights(
+    monkeypatch, keep_version
+):
+    """On CUDA an LSTM repacks whatever weights are swapped into it, so a detached view of the
+    critic's parameters made once would stop following the critic after its first update (or,
+    sharing their version counter, break the value loss's backward)."""
+    monkeypatch.setattr(torch.nn.LSTM, "flatten_parameters", _repack_like_cudnn(keep_version))
+    loss, batch = make_loss(), make_batch()
+    optimiser = torch.optim.SGD(loss.value_network_params.flatten_keys().values(), lr=0.1)
+    for _ in range(3):
+        optimiser.zero_grad()
+        loss(batch.clone())["loss_value"].backward()
+        optimiser.step()
+    loss_actor = loss(batch.clone())["loss_actor"]
+    with torch.no_grad():
+        live = loss.value_network(loss.actor_network(batch.select(*loss.actor_in_keys).clone()))
+    expected = -live.get(loss.tensor_keys.state_action_value).mean()
+    torch.testing.assert_close(loss_actor.detach(), expected)

@@ -118,9 +118,12 @@ class CDCLoss(DDPGLoss):
         ).detach()
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
             actor_output = self.actor_network(actor_input)
-        with self._cached_detached_value_params.to_module(
-            self.value_network, preserve_module_state=False
-        ):
+        # A fresh copy rather than DDPGLoss's cached detached view of the critic: on CUDA an LSTM
+        # repacks whatever weights are swapped into it (cuDNN's flatten_parameters), which would
+        # leave the cached view frozen at the first update, or bump the version of the live
+        # weights the value loss's graph saved.
+        critic_params = self.value_network_params.detach().clone()
+        with critic_params.to_module(self.value_network, preserve_module_state=False):
             actor_output = self.value_network(actor_output)
         loss = -actor_output.get(self.tensor_keys.state_action_value).squeeze(-1)
         loss = self._reduce_loss(loss, tensordict=tensordict, weights=None)
