@@ -51,7 +51,14 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{args.pretrained or run_dir}: {result['episodes']} greedy episodes: {summary}")
     if args.gif:
         args.gif.parent.mkdir(parents=True, exist_ok=True)
-        rollout, _ = rollout_run(run_dir, episodes=1, n_agents=args.n_agents, seed=args.seed)
+        rollout, _ = rollout_run(
+            run_dir,
+            episodes=1,
+            n_agents=args.n_agents,
+            checkpoint=args.checkpoint,
+            seed=args.seed,
+            device=args.device,
+        )
         print(f"one episode drawn in {save_gif(rollout, 0, args.gif)}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -334,6 +334,7 @@ def test_one_loader_rebuilds_a_run_for_any_team_size_and_falls_back_to_last(tmp_
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the fallback of a CPU-only machine")
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
 def test_a_run_trained_on_cuda_evaluates_on_a_cpu_only_machine(tmp_path):
     from torchrl_cdc.training.evaluation import evaluate_run
 
@@ -348,6 +349,38 @@ def test_a_run_trained_on_cuda_evaluates_on_a_cpu_only_machine(tmp_path):
     # An explicit device is taken as given.
     with pytest.raises((RuntimeError, AssertionError)):
         evaluate_run(out, episodes=2, device="cuda:0")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_a_run_trained_on_cuda_resumes_on_the_cpu_when_told_and_records_the_move(tmp_path, capsys):
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    (out / "eval.json").unlink()  # as if it had been stopped before the end
+    config = json.loads((out / "config.json").read_text())
+    config["train"]["device"] = "cuda:0"
+    (out / "config.json").write_text(json.dumps(config))
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", ["--resume", str(out), "--frames", "4500"])
+    error = capsys.readouterr().err
+    assert "CUDA is not available" in error and f"--resume {out} --device cpu" in error
+
+    report = cli.main(
+        ["cdc"], "test", ["--resume", str(out), "--frames", "4500", "--device", "cpu"]
+    )
+    assert report["frames"] == 4_500
+    config = json.loads((out / "config.json").read_text())
+    assert config["train"]["device"] == "cpu"
+    (move,) = config["device_changes"]
+    assert (move["from_device"], move["to_device"], move["at_frames"]) == ("cuda:0", "cpu", 3_000)
+    assert config["budget_changes"][0]["to_frames"] == 4_500
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_training_on_cuda_without_it_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", [*tiny(tmp_path / "run"), "--device", "cuda"])
+    assert "CUDA is not available" in capsys.readouterr().err
+    assert not (tmp_path / "run" / "checkpoints").exists()
 
 
 @pytest.mark.parametrize(

@@ -423,7 +423,8 @@ def _first_true(ok: Tensor) -> tuple[Tensor, Tensor]:
     powers = 2.0 ** torch.arange(size, dtype=torch.float64, device=ok.device)
     bits = (ok.to(torch.float64) @ powers).to(torch.int64)
     lowest = (bits & -bits).to(torch.float64)
-    first = torch.log2(lowest.clamp_min(1.0)).to(torch.int64)
+    # frexp reads the power of two's exponent exactly on every device (log2 need not).
+    first = torch.frexp(lowest.clamp_min(1.0)).exponent.to(torch.int64) - 1
     return first, bits != 0
 
 

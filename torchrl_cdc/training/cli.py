@@ -46,7 +46,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 _SKIPPED = {"scenario_kwargs"}
 # What ``--resume`` may change: a longer budget and where the run reports. Anything else would
 # silently make the resumed run a different experiment from the one its config.json records.
-RESUME_OVERRIDES = ("frames", "logger", "wandb_project", "progress_bar")
+RESUME_OVERRIDES = ("frames", "device", "logger", "wandb_project", "progress_bar")
 
 
 def _flag(name: str) -> str:

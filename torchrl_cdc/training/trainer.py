@@ -122,10 +122,16 @@ class Trainer:
         self.algorithm = algorithm
         self.algorithm_config = algorithm_config
         self.command = command
+        self.device = torch.device(config.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            again = f"--resume {self.out_dir} --device cpu" if resume else "--device cpu"
+            raise ValueError(
+                f"the run is set to train on {config.device}, but CUDA is not available here "
+                f"(torch {torch.__version__}); {again} trains on the CPU instead"
+            )
         self.resume = resume = self._prepare_out_dir(resume)
 
         torch.manual_seed(config.seed)
-        self.device = torch.device(config.device)
         self.env = self._make_env(config.num_envs, config.seed)
         self.eval_env = self._make_env(config.eval_episodes, config.seed + 10_000)
         self.recipe = recipe_factory(self.env)
@@ -139,7 +145,7 @@ class Trainer:
         self._last_save = time.monotonic()
         if resume:
             self._restore()
-            self._record_budget_change()
+            self._record_resume_changes()
             truncate_logs(self.out_dir, self.frames_done)
         else:
             self._write_config()
@@ -354,7 +360,10 @@ class Trainer:
             self._last_save = time.monotonic()
 
     def _restore(self) -> None:
-        state = load_checkpoint(self.checkpoint_dir / "last.pt", map_location=self.device)
+        # On the CPU: load_state_dict places each state where its parameters are, except
+        # Adam's step counts, which stay on the CPU as in a fresh run (on CUDA they would cost
+        # a device sync per parameter and step).
+        state = load_checkpoint(self.checkpoint_dir / "last.pt")
         self.recipe.load_state_dict(state["recipe"])
         self.frames_done = int(state["frames_done"])
         self.best_eval_reward = float(state["best_eval_reward"])
@@ -368,8 +377,9 @@ class Trainer:
             elif legacy.is_file():
                 load_legacy_replay_buffer(self.recipe.replay_buffer, legacy)
 
-    def _record_budget_change(self) -> None:
-        """A resume with a new ``frames`` extends the run; config.json keeps the history."""
+    def _record_resume_changes(self) -> None:
+        """A resume with a new ``frames`` extends the run, one with a new ``device`` moves it;
+        config.json keeps the history of both."""
         if self.frames_done > self.config.frames:
             raise ValueError(
                 f"--frames {self.config.frames:,} is below the {self.frames_done:,} frames "
@@ -377,18 +387,23 @@ class Trainer:
             )
         config_path = self.out_dir / "config.json"
         saved = json.loads(config_path.read_text())
-        if saved["train"]["frames"] == self.config.frames:
-            return
-        saved.setdefault("budget_changes", []).append(
-            {
-                "at_frames": self.frames_done,
-                "from_frames": saved["train"]["frames"],
-                "to_frames": self.config.frames,
-                "code_version": self.code_version,
-            }
-        )
-        saved["train"]["frames"] = self.config.frames
-        config_path.write_text(json.dumps(saved, indent=2, default=str))
+        changed = False
+        for name, history in (("frames", "budget_changes"), ("device", "device_changes")):
+            old, new = saved["train"][name], getattr(self.config, name)
+            if old == new:
+                continue
+            saved.setdefault(history, []).append(
+                {
+                    "at_frames": self.frames_done,
+                    f"from_{name}": old,
+                    f"to_{name}": new,
+                    "code_version": self.code_version,
+                }
+            )
+            saved["train"][name] = new
+            changed = True
+        if changed:
+            config_path.write_text(json.dumps(saved, indent=2, default=str))
 
     # ---------------------------------------------------------------- finish
     def _finish(self) -> dict[str, Any]:
@@ -397,7 +412,7 @@ class Trainer:
         )
         best_path = self.checkpoint_dir / "best.pt"
         if best_path.is_file():
-            best_state = load_checkpoint(best_path, map_location=self.device)
+            best_state = load_checkpoint(best_path)
             self.recipe.policy.load_state_dict(best_state["policy"])
             best_metrics = evaluate(
                 self.recipe.policy, self._final_env(), self.config.final_eval_episodes
