@@ -86,11 +86,10 @@ _SERIES_TERMS = 4
 # |H(p_k)_uv| at or below this counts as zero in the search (see the module docstring).
 _HEAT_FLOOR = 1e-12
 
-# Grid times examined by the first step of the p_hat search (then doubling). Most entries
-# stabilise within it (diagonal entries at p_0, neighbours around p = 1), so the full grid is
-# rarely built.
+# Grid times examined by the first step of the p_hat search (then doubling). On the default
+# grid every entry of random and of trained graphs stabilises within it (at grid indices 4-20,
+# diagonal and off-diagonal alike), so one step decides them and the full grid is rarely built.
 _FIRST_CHUNK = 24
-_FIRST_CHUNK_DIAGONAL = 2
 # On CPU, graphs are processed in blocks of about this many float64 work elements (1 MiB),
 # which keeps the element-wise work in cache (faster than whole-batch tensors at batch 1024, see
 # benchmarks/heat_kernel.py). Other devices take the whole batch at once.
@@ -337,31 +336,22 @@ def _stable_search(
     resolved = resolved.reshape(-1, n, n)[:, rows, cols]
     index = torch.full(resolved.shape, -1, dtype=torch.long, device=evals.device)
     value = torch.zeros(resolved.shape, dtype=evals.dtype, device=evals.device)
-    # Diagonal entries mostly stabilise at p_0 and off-diagonal ones near p = 1, so each group
-    # starts with a chunk of grid times that covers it. Blocks of graphs keep the (graphs, pairs,
-    # times) work tensors in cache.
-    for pairs, first_chunk in (
-        (slice(0, n), _FIRST_CHUNK_DIAGONAL),
-        (slice(n, None), _FIRST_CHUNK),
-    ):
-        num_pairs = rows[pairs].numel()
-        if num_pairs == 0:
-            continue
-        block_size = _block_size(num_pairs * (first_chunk + 1), evals.device, evals.shape[0])
-        for first in range(0, evals.shape[0], block_size):
-            block = slice(first, first + block_size)
-            _search_block(
-                evals[block],
-                evecs[block],
-                rows[pairs],
-                cols[pairs],
-                times,
-                delta,
-                first_chunk,
-                resolved[block, pairs],
-                index[block, pairs],
-                value[block, pairs],
-            )
+    # Blocks of graphs keep the (graphs, pairs, times) work tensors in cache.
+    block_size = _block_size(rows.numel() * (_FIRST_CHUNK + 1), evals.device, evals.shape[0])
+    for first in range(0, evals.shape[0], block_size):
+        block = slice(first, first + block_size)
+        _search_block(
+            evals[block],
+            evecs[block],
+            rows,
+            cols,
+            times,
+            delta,
+            _FIRST_CHUNK,
+            resolved[block],
+            index[block],
+            value[block],
+        )
     index = index[:, pair_id].reshape(*batch_shape, n, n)
     value = value[:, pair_id].reshape(*batch_shape, n, n)
     return index, value
