@@ -56,6 +56,16 @@ def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
+def json_path(text: str) -> Path:
+    """``--out`` of the scripts that write a JSON result and its Markdown page beside it."""
+    path = Path(text)
+    if path.suffix != ".json":
+        raise argparse.ArgumentTypeError(
+            f"must name a .json file (the Markdown page is written beside it), got {text}"
+        )
+    return path
+
+
 def per_run_report(
     argv: list[str],
     *,
@@ -78,14 +88,14 @@ def per_run_report(
     )
     parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
     parser.add_argument("--episodes", type=int, default=episodes)
-    parser.add_argument("--out", type=Path, default=RESULTS / out_name)
+    parser.add_argument("--out", type=json_path, default=RESULTS / out_name)
     args = parser.parse_args(argv)
     run_command = shlex.join(["python", f"benchmarks/{script}", *argv])
     rows = []
     for run_dir in args.run_dirs:
         try:
             rows.append(row_of(run_dir, args.episodes))
-        except ValueError as error:
+        except (ValueError, FileNotFoundError) as error:
             parser.error(f"{run_dir}: {error}")
         print(table(rows[-1:]), end="")
     path = write_result(

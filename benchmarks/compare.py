@@ -504,6 +504,13 @@ def _extended_from(out: Path) -> str | None:
     return marker.read_text().strip() if marker.is_file() else None
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -517,12 +524,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--n-agents",
         nargs="+",
-        type=int,
+        type=_positive_int,
         default=None,
         help="team sizes (default: each scenario's basic size)",
     )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--frames", type=int, default=None, help="override the protocol's budget")
+    parser.add_argument(
+        "--frames", type=_positive_int, default=None, help="override the protocol's budget"
+    )
     parser.add_argument(
         "--extend",
         action="store_true",
@@ -553,12 +562,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and stop")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every run")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.runs_dir.exists() and not args.runs_dir.is_dir():
+        parser.error(f"--runs-dir {args.runs_dir} is a file, not a folder")
+    args.extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    return args
+
+
+def _recorded_extra(record: dict) -> list[str]:
+    """The flags a recorded run was given after ``--`` (its ``reproduce`` command's tail; the
+    first records, which predate it, were made without such flags)."""
+    tokens = shlex.split(record.get("reproduce", ""))
+    return tokens[tokens.index("--") + 1 :] if "--" in tokens else []
 
 
 def pending_runs(args: argparse.Namespace) -> list[tuple[str, str, int, int, int]]:
-    """The grid's runs not in ``runs.jsonl`` yet, as (variant, scenario, N, seed, frames)."""
-    done = recorded()
+    """The grid's runs not in ``runs.jsonl`` yet, as (variant, scenario, N, seed, frames).
+
+    A run's name does not carry the flags given after ``--``, so a run recorded with other such
+    flags is refused rather than taken as done.
+    """
+    done = {record["run"]: record for record in load_records()}
     pending = []
     for scenario in args.scenarios:
         sizes = args.n_agents or [BASIC_SIZE[scenario]]
@@ -566,14 +590,22 @@ def pending_runs(args: argparse.Namespace) -> list[tuple[str, str, int, int, int
             for variant in args.algorithms:
                 for seed in args.seeds:
                     frames = args.frames or default_frames(scenario, n_agents)
-                    if run_name(variant, scenario, n_agents, seed, frames) not in done:
+                    name = run_name(variant, scenario, n_agents, seed, frames)
+                    if name not in done:
                         pending.append((variant, scenario, n_agents, seed, frames))
+                    elif _recorded_extra(done[name]) != args.extra:
+                        raise SystemExit(
+                            f"{name} is recorded as trained with "
+                            f"{shlex.join(_recorded_extra(done[name])) or 'no flags'} after --, "
+                            f"not {shlex.join(args.extra) or 'none'}: a run's name does not "
+                            "carry these flags, so give them a variant of their own in VARIANTS"
+                        )
     return pending
 
 
 def main() -> None:
     args = parse_args()
-    extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    extra = args.extra
     pending = pending_runs(args)
     print(f"{len(pending)} pending runs")
     for variant, scenario, n_agents, seed, frames in pending:

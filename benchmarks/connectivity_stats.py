@@ -31,7 +31,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--name", default=None, help="output name (default: the run's folder)")
     args = parser.parse_args()
-    rollout, loaded = rollout_run(args.run_dir, episodes=args.episodes)
+    try:
+        rollout, loaded = rollout_run(args.run_dir, episodes=args.episodes)
+    except (ValueError, FileNotFoundError) as error:
+        parser.error(f"{args.run_dir}: {error}")
     strength = rollout.rollout.get(AGENTS.connectivity).double()
     heat = rollout.heat_kernel.double()
     n = strength.shape[-1]

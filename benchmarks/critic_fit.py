@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch  # noqa: E402
-from common import RESULTS, write_result  # noqa: E402
+from common import RESULTS, json_path, write_result  # noqa: E402
 from tensordict.nn import TensorDictSequential  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.modules import AdditiveGaussianModule  # noqa: E402
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--data-seed", type=int, default=12_345)
-    parser.add_argument("--out", type=Path, default=RESULTS / "critic_fit.json")
+    parser.add_argument("--out", type=json_path, default=RESULTS / "critic_fit.json")
     args = parser.parse_args(argv)
     report_at = sorted({s for s in (100, 250, 500, 1000, args.steps) if s <= args.steps})
     results = {}

@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, machine  # noqa: E402
+from common import RESULTS, json_path, machine  # noqa: E402
 
 from torchrl_cdc.analysis.transfer import (  # noqa: E402
     DEFAULT_TEAM_SIZES,
@@ -53,7 +53,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
     parser.add_argument(
         "--out",
-        type=Path,
+        type=json_path,
         default=RESULTS / "team_size_transfer.json",
         help="result JSON; the Markdown table goes beside it (.md)",
     )

@@ -16,17 +16,37 @@ from torchrl_cdc.pretrained import available, pretrained_run_dir
 from torchrl_cdc.training.evaluation import evaluate_run
 
 
+def output_file(suffix: str):
+    """An argparse type for a file to write, refused up front rather than after the evaluation:
+    it must end in ``suffix`` and not be a folder, and its first existing parent must be one."""
+
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if path.suffix.lower() != suffix:
+            raise argparse.ArgumentTypeError(f"must name a {suffix} file, got {text}")
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text} is a folder")
+        parent = next(p for p in path.absolute().parents if p.exists())
+        if not parent.is_dir():
+            raise argparse.ArgumentTypeError(f"{parent} is a file, not a folder")
+        return path
+
+    return parse
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("run_dir", type=Path, nargs="?")
     parser.add_argument("--pretrained", metavar="NAME", help="a shipped policy, e.g. formation_N4")
-    parser.add_argument("--gif", type=Path, help="also draw one greedy episode as a GIF here")
+    parser.add_argument(
+        "--gif", type=output_file(".gif"), help="also draw one greedy episode as a GIF here"
+    )
     parser.add_argument("--n-agents", type=int, default=None)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
     parser.add_argument("--seed", type=int, default=12_345)
     parser.add_argument("--device", default=None)
-    parser.add_argument("--json", type=Path, help="also write the result here")
+    parser.add_argument("--json", type=output_file(".json"), help="also write the result here")
     args = parser.parse_args(argv)
     if args.pretrained == "list":
         print("\n".join(available()))

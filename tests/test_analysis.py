@@ -150,6 +150,22 @@ def test_analyse_communication_outputs(runs, tmp_path):
     assert graph["episode_lengths"] == [8, 8, 8]
 
 
+def test_analyse_communication_refuses_bad_settings_before_writing(runs, tmp_path, capsys):
+    script = load_script("examples/analyse_communication.py")
+    (tmp_path / "a_file").write_text("")
+    for argv, says in (
+        ([str(tmp_path / "typo")], "no config.json"),
+        ([str(runs["formation"]), "--out", str(tmp_path / "a_file")], "is a file, not a folder"),
+        ([str(runs["formation"]), "--fps", "0"], "fps must be positive"),
+        ([str(runs["formation"]), "--frames", "-3"], "n_frames must be >= 0"),
+    ):
+        with pytest.raises(SystemExit):
+            script.main([*argv, "--episodes", "2", "--max-steps", "3"])
+        assert says in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+    assert not (runs["formation"] / "analysis").exists()
+
+
 def test_analyse_pack_marks_leaders(runs, tmp_path):
     script = load_script("examples/analyse_communication.py")
     out = tmp_path / "pack"
@@ -247,6 +263,21 @@ def test_shortfall_script_splits_the_matched_distance(runs, tmp_path):
     assert "| run | frames | success_at_end |" in out.with_suffix(".md").read_text()
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])
+
+
+@pytest.mark.parametrize("script_name", ["shortfall.py", "rest_probe.py", "team_size_transfer.py"])
+def test_report_scripts_refuse_a_markdown_out_and_a_missing_run(
+    runs, tmp_path, capsys, script_name
+):
+    """``--out X.md`` would write the JSON and then the Markdown page over it."""
+    script = load_script(f"benchmarks/{script_name}")
+    with pytest.raises(SystemExit):
+        script.main([str(runs["formation"]), "--out", str(tmp_path / "page.md")])
+    assert "must name a .json file" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        script.main([str(tmp_path / "typo"), "--out", str(tmp_path / "r.json")])
+    assert "typo" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
 
 
 def _rollout_of(positions: torch.Tensor, matched_target: torch.Tensor, lengths: torch.Tensor):

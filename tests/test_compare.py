@@ -309,3 +309,36 @@ def test_every_committed_cdc_run_is_rerun_by_the_variant_named_for_it():
         assert actual == expected, f"{run_dir.name}: {variant} trains another configuration"
         for field in TASK_FIELDS:
             assert getattr(task, field) == getattr(trained_task, field), (run_dir.name, field)
+
+
+def test_a_run_recorded_with_other_flags_after_the_dashes_is_not_taken_as_done(tmp_path):
+    import pytest
+
+    compare = load_compare()
+    compare.RECORDS = tmp_path / "runs.jsonl"
+    grid = ["--algorithms", "cdc", "--scenarios", "formation", "--seeds", "0"]
+    plain = "python benchmarks/compare.py --algorithms cdc --scenarios formation --seeds 0"
+    record = {"run": "cdc_formation_N4_s0", "reproduce": plain}
+    compare.RECORDS.write_text(json.dumps(record) + "\n")
+    assert compare.pending_runs(compare.parse_args(grid)) == []
+    with pytest.raises(SystemExit, match="recorded as trained with no flags after --"):
+        compare.pending_runs(compare.parse_args([*grid, "--", "--lr-actor", "3e-4"]))
+    record["reproduce"] = plain + " -- --lr-actor 3e-4"
+    compare.RECORDS.write_text(json.dumps(record) + "\n")
+    assert compare.pending_runs(compare.parse_args([*grid, "--", "--lr-actor", "3e-4"])) == []
+    with pytest.raises(SystemExit, match="with --lr-actor 3e-4 after --, not none"):
+        compare.pending_runs(compare.parse_args(grid))
+
+
+def test_grid_sizes_and_budgets_must_be_positive_and_the_runs_dir_a_folder(tmp_path, capsys):
+    import pytest
+
+    compare = load_compare()
+    for flags in (["--frames", "0"], ["--frames", "-5"], ["--n-agents", "0"]):
+        with pytest.raises(SystemExit):
+            compare.parse_args(["--scenarios", "formation", *flags])
+        assert "must be at least 1" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit):
+        compare.parse_args(["--runs-dir", str(tmp_path / "file")])
+    assert "is a file, not a folder" in capsys.readouterr().err

@@ -7,6 +7,7 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -232,3 +233,69 @@ def test_every_generator_resumes_from_a_checkpoint(tmp_path, map_location):
     state = load_checkpoint(tmp_path / "last.pt", map_location=map_location)
     set_rng_state(state["rng"])
     assert _draws() == expected
+
+
+def _contents(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("finished") / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    return out
+
+
+@pytest.mark.parametrize("kept", ["results copy", "shipped policy"])
+def test_resume_refuses_a_finished_run_without_its_training_state(
+    finished_run, tmp_path, capsys, kept
+):
+    """A folder of benchmarks/results/runs/ (no checkpoints) or a shipped policy (best.pt only)
+    must not be taken for a run killed before its first checkpoint and trained over."""
+    copy = tmp_path / "copy"
+    shutil.copytree(finished_run, copy)
+    (copy / "checkpoints" / "last.pt").unlink()
+    if kept == "results copy":
+        shutil.rmtree(copy / "checkpoints")
+    before = _contents(copy)
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", ["--resume", str(copy), "--frames", "4500"])
+    assert "finished run without its training state" in capsys.readouterr().err
+    assert _contents(copy) == before
+
+
+@pytest.mark.parametrize("left", ["config.json", "curves.csv", "eval.json", "checkpoints/best.pt"])
+def test_a_new_run_refuses_a_folder_holding_any_part_of_a_run(finished_run, tmp_path, capsys, left):
+    out = tmp_path / "out"
+    (out / "checkpoints").mkdir(parents=True)
+    shutil.copy(finished_run / left, out / left)
+    before = _contents(out)
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", tiny(out))
+    assert f"already holds a run ({left})" in capsys.readouterr().err
+    assert _contents(out) == before
+
+
+@pytest.mark.parametrize(
+    "bad", [["--scenario", "nosuch"], ["--scenario-kwarg", "bogus=1"], ["--batch-size", "0"]]
+)
+def test_a_run_that_fails_to_start_leaves_no_folder(tmp_path, bad):
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", [*tiny(tmp_path / "run"), *bad])
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "damage", ["{}", '{"algorithm": "cdc"', '{"algorithm": "cdc", "train": 3}']
+)
+def test_a_damaged_config_json_gives_a_clear_error(finished_run, tmp_path, capsys, damage):
+    from torchrl_cdc.training.evaluation import evaluate_run
+
+    copy = tmp_path / "copy"
+    shutil.copytree(finished_run, copy)
+    (copy / "config.json").write_text(damage)
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", ["--resume", str(copy)])
+    assert f"{copy / 'config.json'} is damaged" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="is damaged or not a torchrl-cdc run"):
+        evaluate_run(copy, episodes=2)

@@ -50,6 +50,17 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
     assert gif.stat().st_size > 0
     assert "tiny_formation: 3 greedy episodes: reward" in capsys.readouterr().out
 
+    # Output paths that can't be written are refused before the evaluation, not after it.
+    (tmp_path / "a_file").write_text("")
+    for flag, bad, says in (
+        ("--gif", tmp_path / "episode.txt", "must name a .gif file"),
+        ("--gif", tmp_path / "a_file" / "episode.gif", "is a file, not a folder"),
+        ("--json", tmp_path, "must name a .json file"),
+    ):
+        with pytest.raises(SystemExit):
+            evaluate.main(["--pretrained", "tiny_formation", flag, str(bad)])
+        assert says in capsys.readouterr().err
+
 
 @pytest.mark.parametrize("name", pretrained.available())
 def test_shipped_policies_still_solve_their_task(name):

@@ -346,9 +346,11 @@ def test_a_run_trained_on_cuda_evaluates_on_a_cpu_only_machine(tmp_path):
     with pytest.warns(UserWarning, match="trained on 'cuda:0'.*loading it on the CPU"):
         result = evaluate_run(out, episodes=2)
     assert result["episodes"] == 2
-    # An explicit device is taken as given.
-    with pytest.raises((RuntimeError, AssertionError)):
+    # An explicit device is taken as given, and one that can't be used is a clear error.
+    with pytest.raises(ValueError, match="CUDA is not available"):
         evaluate_run(out, episodes=2, device="cuda:0")
+    with pytest.raises(ValueError, match="'garbage' is not a torch device"):
+        evaluate_run(out, episodes=2, device="garbage")
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
@@ -376,11 +378,14 @@ def test_a_run_trained_on_cuda_resumes_on_the_cpu_when_told_and_records_the_move
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
-def test_training_on_cuda_without_it_is_a_clear_error(tmp_path, capsys):
+def test_training_on_an_unusable_device_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(["cdc"], "test", [*tiny(tmp_path / "run"), "--device", "cuda"])
     assert "CUDA is not available" in capsys.readouterr().err
-    assert not (tmp_path / "run" / "checkpoints").exists()
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", [*tiny(tmp_path / "run"), "--device", "garbage"])
+    assert "'garbage' is not a torch device" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.parametrize(

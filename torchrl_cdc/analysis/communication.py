@@ -73,7 +73,12 @@ def analyse_communication(
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "analysis"
     if not 0 <= episode < episodes:
         raise ValueError(f"episode must be in [0, {episodes}), got {episode}")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if n_frames is not None and n_frames < 0:
+        raise ValueError(f"n_frames must be >= 0 (0: every step), got {n_frames}")
+    if gif and fps <= 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir} is a file, not a folder")
     rollout, loaded = rollout_run(
         run_dir,
         episodes=episodes,
@@ -82,6 +87,8 @@ def analyse_communication(
         seed=seed,
         max_steps=max_steps,
     )
+    # Only once the run has loaded, so that a mistyped run folder is not created.
+    out_dir.mkdir(parents=True, exist_ok=True)
     source = _source(run_dir, loaded, seed)
     written: dict[str, Any] = {}
     written.update(_write_frames(rollout, episode, out_dir, n_frames, gif, fps))

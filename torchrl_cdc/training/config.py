@@ -25,6 +25,19 @@ def update_autocast(precision: str, device: str) -> torch.autocast:
     )
 
 
+def usable_device(device: str | torch.device) -> torch.device:
+    """``device`` as a ``torch.device``, or a ``ValueError`` saying why it can't be used here."""
+    try:
+        resolved = torch.device(device)
+    except RuntimeError as error:
+        raise ValueError(f"device {device!r} is not a torch device ({error})") from None
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(
+            f"device {str(device)!r}: CUDA is not available here (torch {torch.__version__})"
+        )
+    return resolved
+
+
 @dataclass
 class TrainConfig:
     """What to train on, for how long, and where to write it.
@@ -103,6 +116,10 @@ class TrainConfig:
         return resolved
 
     def validate(self) -> None:
+        try:
+            torch.device(self.device)
+        except RuntimeError as error:
+            raise ValueError(f"device {self.device!r} is not a torch device ({error})") from None
         positive = ("n_agents", "frames", "num_envs", "steps_per_batch", "eval_every")
         for name in positive:
             if getattr(self, name) is not None and getattr(self, name) <= 0:

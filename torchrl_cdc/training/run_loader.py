@@ -23,7 +23,7 @@ from torchrl_cdc.algorithms import ALGORITHMS
 from torchrl_cdc.algorithms.base import Recipe
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.checkpoint import load_checkpoint
-from torchrl_cdc.training.config import TrainConfig
+from torchrl_cdc.training.config import TrainConfig, usable_device
 
 
 def _from_dict(cls: type, data: dict[str, Any]) -> Any:
@@ -49,12 +49,18 @@ def load_run_configs(run_dir: str | Path) -> tuple[str, TrainConfig, Any, dict[s
     config_path = Path(run_dir) / "config.json"
     if not config_path.is_file():
         raise FileNotFoundError(f"{run_dir} has no config.json: not a torchrl-cdc run directory")
-    saved = json.loads(config_path.read_text())
-    algorithm = saved["algorithm"]
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"{run_dir} was trained with unknown algorithm {algorithm!r}")
-    train_config = _from_dict(TrainConfig, saved["train"])
-    algo_config = _from_dict(ALGORITHMS[algorithm].config_cls, saved["algorithm_config"])
+    try:
+        saved = json.loads(config_path.read_text())
+        algorithm = saved["algorithm"]
+        if algorithm not in ALGORITHMS:
+            raise ValueError(f"{run_dir} was trained with unknown algorithm {algorithm!r}")
+        train_config = _from_dict(TrainConfig, saved["train"])
+        algo_config = _from_dict(ALGORITHMS[algorithm].config_cls, saved["algorithm_config"])
+    except (json.JSONDecodeError, KeyError, TypeError) as error:
+        raise ValueError(
+            f"{config_path} is damaged or not a torchrl-cdc run's configuration "
+            f"({type(error).__name__}: {error})"
+        ) from None
     return algorithm, train_config, algo_config, saved
 
 
@@ -79,7 +85,7 @@ def run_device(
     So a policy trained on a GPU can be evaluated and analysed on a laptop without flags.
     """
     if device is not None:
-        return device
+        return usable_device(device)
     if torch.device(train_config.device).type == "cuda" and not torch.cuda.is_available():
         warnings.warn(
             f"the run was trained on {train_config.device!r}, which is unavailable here; "

@@ -54,7 +54,7 @@ from torchrl_cdc.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cdc.training.config import TrainConfig, update_autocast
+from torchrl_cdc.training.config import TrainConfig, update_autocast, usable_device
 from torchrl_cdc.training.loggers import CurveWriter, make_logger, truncate_logs
 from torchrl_cdc.training.plotting import plot_learning_curve
 
@@ -65,6 +65,15 @@ logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 # Where runs checkpointed before the buffer moved into last.pt kept it.
 _LEGACY_BUFFER = "replay_buffer.pt"
+
+# What a run writes into its folder; a new run refuses a folder holding any of them.
+_RUN_FILES = (
+    "config.json",
+    "curves.csv",
+    "eval.json",
+    "checkpoints/last.pt",
+    "checkpoints/best.pt",
+)
 
 # Results written by the benchmarks are data, not code: a run that finishes while another run
 # has just appended to runs.jsonl was still produced by clean code.
@@ -122,19 +131,19 @@ class Trainer:
         self.algorithm = algorithm
         self.algorithm_config = algorithm_config
         self.command = command
-        self.device = torch.device(config.device)
-        if self.device.type == "cuda" and not torch.cuda.is_available():
+        try:
+            self.device = usable_device(config.device)
+        except ValueError as error:
             again = f"--resume {self.out_dir} --device cpu" if resume else "--device cpu"
-            raise ValueError(
-                f"the run is set to train on {config.device}, but CUDA is not available here "
-                f"(torch {torch.__version__}); {again} trains on the CPU instead"
-            )
-        self.resume = resume = self._prepare_out_dir(resume)
+            raise ValueError(f"{error}; {again} trains on the CPU instead") from None
+        self.resume = resume = self._check_out_dir(resume)
 
         torch.manual_seed(config.seed)
         self.env = self._make_env(config.num_envs, config.seed)
         self.eval_env = self._make_env(config.eval_episodes, config.seed + 10_000)
         self.recipe = recipe_factory(self.env)
+        # Only once the task and the recipe are built, so that bad settings leave no folders.
+        self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         self.config = config = config.with_recipe_defaults(self.recipe.train_defaults)
         self.primary_metric = PRIMARY_METRIC.get(config.scenario, "reward")
 
@@ -159,24 +168,33 @@ class Trainer:
             resume_step=self.frames_done if resume else None,
         )
 
-    def _prepare_out_dir(self, resume: bool) -> bool:
-        """Create the run's folders; return whether there is a checkpoint to resume from."""
-        if resume and not (self.checkpoint_dir / "last.pt").is_file():
-            if not (self.out_dir / "config.json").is_file():
-                raise FileNotFoundError(f"--resume: {self.out_dir} holds no run")
-            print(
-                f"--resume: {self.out_dir} was stopped before its first checkpoint; "
-                "training it from the start with its saved configuration"
-            )
-            truncate_logs(self.out_dir, 0)
-            resume = False
-        if not resume and (self.checkpoint_dir / "last.pt").exists():
+    def _check_out_dir(self, resume: bool) -> bool:
+        """Refuse to write over anything a run left in ``out_dir``; return whether there is a
+        checkpoint to resume from."""
+        if not resume:
+            found = [name for name in _RUN_FILES if (self.out_dir / name).exists()]
+            if found:
+                raise FileExistsError(
+                    f"{self.out_dir} already holds a run ({', '.join(found)}); resume it with "
+                    "--resume or pick another --out"
+                )
+            return False
+        if (self.checkpoint_dir / "last.pt").is_file():
+            return True
+        if not (self.out_dir / "config.json").is_file():
+            raise FileNotFoundError(f"--resume: {self.out_dir} holds no run")
+        if (self.out_dir / "eval.json").is_file():
             raise FileExistsError(
-                f"{self.out_dir} already holds a run; resume it with --resume or pick another --out"
+                f"--resume: {self.out_dir} is a finished run without its training state "
+                "(checkpoints/last.pt; a results copy or a shipped policy), so there is nothing "
+                "to continue; train a new run with another --out"
             )
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.checkpoint_dir.mkdir(exist_ok=True)
-        return resume
+        print(
+            f"--resume: {self.out_dir} was stopped before its first checkpoint; "
+            "training it from the start with its saved configuration"
+        )
+        truncate_logs(self.out_dir, 0)
+        return False
 
     def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
         return self.config.env_factory(num_envs, seed)
