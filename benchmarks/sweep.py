@@ -68,10 +68,12 @@ def trainable(config: dict[str, Any], fixed: list[str]) -> None:
         tune.report({"frames": frames, "eval_reward": metrics["reward"]["mean"]})
 
     out = Path(tune.get_context().get_trial_dir()) / "run"
-    trainer = trainer_from_flags(
-        ["cdc"], [*fixed, *flags_of(config), "--out", str(out)], on_eval=report
-    )
-    trainer.train()
+    # A trial restarted in its folder (``--resume`` of an errored search) continues its run.
+    if (out / "config.json").is_file():
+        flags = ["--resume", str(out), "--logger", "none", "--no-progress-bar"]
+    else:
+        flags = [*fixed, *flags_of(config), "--out", str(out)]
+    trainer_from_flags(["cdc"], flags, on_eval=report).train()
 
 
 def run_search(args: argparse.Namespace):

@@ -44,8 +44,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 _SKIPPED = {"scenario_kwargs"}
-# What ``--resume`` may change: a longer budget and where the run reports. Anything else would
-# silently make the resumed run a different experiment from the one its config.json records.
+# What ``--resume`` may change: a longer budget, the device and where the run reports (the
+# first two are noted in config.json). Anything else would silently make the resumed run a
+# different experiment from the one its config.json records.
 RESUME_OVERRIDES = ("frames", "device", "logger", "wandb_project", "progress_bar")
 
 
