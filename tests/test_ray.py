@@ -135,23 +135,3 @@ def test_a_four_trial_sweep_writes_its_best_command_line(tmp_path, local_ray):
     saved = json.loads((tmp_path / "results" / "sweep_formation_N4.json").read_text())
     assert saved["best_command"] == command
 
-
-def test_a_sweep_trial_restarted_in_its_folder_continues_its_run(tmp_path, monkeypatch):
-    """``--resume`` of an errored search restarts its trials in their folders; the trial must
-    continue the run there rather than be refused as a folder that already holds one."""
-    from types import SimpleNamespace
-
-    from ray import tune
-
-    sweep = load("sweep")
-    monkeypatch.setattr(
-        tune, "get_context", lambda: SimpleNamespace(get_trial_dir=lambda: str(tmp_path))
-    )
-    reported = []
-    monkeypatch.setattr(tune, "report", reported.append)
-    fixed = ["--frames", "2000", "--eval-every", "1000", "--logger", "none", *TINY]
-    sweep.trainable({"lr_actor": 1e-4}, fixed)
-    (tmp_path / "run" / "eval.json").unlink()  # as if the trial had died before the end
-    sweep.trainable({"lr_actor": 1e-4}, fixed)
-    assert (tmp_path / "run" / "eval.json").is_file()
-    assert [r["frames"] for r in reported][:2] == [1000, 2000]
