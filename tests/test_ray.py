@@ -134,4 +134,3 @@ def test_a_four_trial_sweep_writes_its_best_command_line(tmp_path, local_ray):
     assert command in table and table.count("\n| ") == 5  # header and 4 trials
     saved = json.loads((tmp_path / "results" / "sweep_formation_N4.json").read_text())
     assert saved["best_command"] == command
-
