@@ -15,6 +15,8 @@ from typing import Any
 
 import torch
 
+from torchrl_cdc.training.cli import output_file
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -56,14 +58,8 @@ def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
-def json_path(text: str) -> Path:
-    """``--out`` of the scripts that write a JSON result and its Markdown page beside it."""
-    path = Path(text)
-    if path.suffix != ".json":
-        raise argparse.ArgumentTypeError(
-            f"must name a .json file (the Markdown page is written beside it), got {text}"
-        )
-    return path
+# ``--out`` of the scripts that write a JSON result and its Markdown page beside it.
+json_path = output_file(".json")
 
 
 def per_run_report(

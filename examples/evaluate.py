@@ -13,25 +13,8 @@ from pathlib import Path
 from torchrl_cdc.analysis import rollout_run
 from torchrl_cdc.analysis.plots import save_gif
 from torchrl_cdc.pretrained import available, pretrained_run_dir
+from torchrl_cdc.training.cli import output_file
 from torchrl_cdc.training.evaluation import evaluate_run
-
-
-def output_file(suffix: str):
-    """An argparse type for a file to write, refused up front rather than after the evaluation:
-    it must end in ``suffix`` and not be a folder, and its first existing parent must be one."""
-
-    def parse(text: str) -> Path:
-        path = Path(text)
-        if path.suffix.lower() != suffix:
-            raise argparse.ArgumentTypeError(f"must name a {suffix} file, got {text}")
-        if path.is_dir():
-            raise argparse.ArgumentTypeError(f"{text} is a folder")
-        parent = next(p for p in path.absolute().parents if p.exists())
-        if not parent.is_dir():
-            raise argparse.ArgumentTypeError(f"{parent} is a file, not a folder")
-        return path
-
-    return parse
 
 
 def main(argv: list[str] | None = None) -> dict:

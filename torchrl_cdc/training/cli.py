@@ -50,6 +50,24 @@ _SKIPPED = {"scenario_kwargs"}
 RESUME_OVERRIDES = ("frames", "device", "logger", "wandb_project", "progress_bar")
 
 
+def output_file(suffix: str):
+    """An argparse type for a file to write, refused up front rather than after the work:
+    it must end in ``suffix`` and not be a folder, and its first existing parent must be one."""
+
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if path.suffix.lower() != suffix:
+            raise argparse.ArgumentTypeError(f"must name a {suffix} file, got {text}")
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text} is a folder")
+        parent = next(p for p in path.absolute().parents if p.exists())
+        if not parent.is_dir():
+            raise argparse.ArgumentTypeError(f"{parent} is a file, not a folder")
+        return path
+
+    return parse
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 

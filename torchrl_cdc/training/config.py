@@ -25,12 +25,16 @@ def update_autocast(precision: str, device: str) -> torch.autocast:
     )
 
 
-def usable_device(device: str | torch.device) -> torch.device:
-    """``device`` as a ``torch.device``, or a ``ValueError`` saying why it can't be used here."""
+def _parse_device(device: str | torch.device) -> torch.device:
     try:
-        resolved = torch.device(device)
+        return torch.device(device)
     except RuntimeError as error:
         raise ValueError(f"device {device!r} is not a torch device ({error})") from None
+
+
+def usable_device(device: str | torch.device) -> torch.device:
+    """``device`` as a ``torch.device``, or a ``ValueError`` saying why it can't be used here."""
+    resolved = _parse_device(device)
     if resolved.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(
             f"device {str(device)!r}: CUDA is not available here (torch {torch.__version__})"
@@ -116,10 +120,7 @@ class TrainConfig:
         return resolved
 
     def validate(self) -> None:
-        try:
-            torch.device(self.device)
-        except RuntimeError as error:
-            raise ValueError(f"device {self.device!r} is not a torch device ({error})") from None
+        _parse_device(self.device)  # the name only: a CUDA run's config is read on CPUs too
         positive = ("n_agents", "frames", "num_envs", "steps_per_batch", "eval_every")
         for name in positive:
             if getattr(self, name) is not None and getattr(self, name) <= 0:
