@@ -29,6 +29,12 @@ from common import RESULTS, write_result  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
+# Set by the search for every trial (as are the searched flags), so a value after ``--`` would
+# be ignored or break every trial.
+OWNED_FLAGS = ("--scenario", "--n-agents", "--frames", "--seed", "--eval-every", "--out")
+OWNED_FLAGS += ("--resume", "--logger")
+
+
 def search_space() -> dict[str, Any]:
     """CDC flags to search (names as in ``train_cdc.py``, underscores for dashes)."""
     from ray import tune
@@ -58,6 +64,36 @@ def base_flags(args: argparse.Namespace) -> list[str]:
     ]
 
 
+def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse a search whose every trial would fail or ignore a flag, before Ray starts."""
+    from torchrl_cdc.envs import SCENARIOS
+    from torchrl_cdc.training.cli import configs_from_flags
+
+    for name in ("frames", "eval_every", "grace_frames", "samples", "cpus_per_trial"):
+        if getattr(args, name) <= 0:
+            parser.error(f"{_flag(name)} must be positive, got {getattr(args, name)}")
+    if args.scenario not in SCENARIOS:
+        parser.error(f"--scenario must be one of {', '.join(SCENARIOS)}, got {args.scenario!r}")
+    owned = {*OWNED_FLAGS, *map(_flag, search_space())}
+    clash = sorted({flag.partition("=")[0] for flag in args.extra} & owned)
+    if clash:
+        parser.error(f"{', '.join(clash)} after -- is set by sweep.py for every trial")
+    for path in (args.storage, args.output_dir):
+        if path.exists() and not path.is_dir():
+            parser.error(f"{path} is a file, not a folder")
+    if args.resume and not (args.storage / experiment_name(args)).is_dir():
+        parser.error(f"--resume: no search {experiment_name(args)} in {args.storage}")
+    try:
+        _, train_config, _ = configs_from_flags(["cdc"], base_flags(args))
+        train_config.validate()
+    except ValueError as error:
+        parser.error(f"flags for every trial: {error}")
+
+
+def experiment_name(args: argparse.Namespace) -> str:
+    return f"cdc_{args.scenario}_N{args.n_agents}"
+
+
 def trainable(config: dict[str, Any], fixed: list[str]) -> None:
     """One trial: train in this worker, reporting each evaluation to Tune."""
     from ray import tune
@@ -84,7 +120,7 @@ def run_search(args: argparse.Namespace):
     if not ray.is_initialized():
         ray.init(address=args.ray_address, include_dashboard=False, log_to_driver=False)
     storage = args.storage.resolve()
-    name = f"cdc_{args.scenario}_N{args.n_agents}"
+    name = experiment_name(args)
     resources = tune.with_resources(
         tune.with_parameters(trainable, fixed=base_flags(args)), {"cpu": args.cpus_per_trial}
     )
@@ -189,6 +225,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="after --: flags for every trial")
     args = parser.parse_args(argv)
     args.extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    check_args(parser, args)
     summary = summarise(run_search(args), args)
     stem = f"sweep_{args.scenario}_N{args.n_agents}"
     args.output_dir.mkdir(parents=True, exist_ok=True)

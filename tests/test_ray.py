@@ -134,3 +134,26 @@ def test_a_four_trial_sweep_writes_its_best_command_line(tmp_path, local_ray):
     assert command in table and table.count("\n| ") == 5  # header and 4 trials
     saved = json.loads((tmp_path / "results" / "sweep_formation_N4.json").read_text())
     assert saved["best_command"] == command
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--frames", "0"], "--frames must be positive"),
+        (["--scenario", "formaton"], "--scenario must be one of"),
+        (["--", "--seed", "3"], "--seed after -- is set by sweep.py"),
+        (["--", "--lr-actor=0.1"], "--lr-actor after -- is set by sweep.py"),
+        (["--", "--num-envs", "0"], "num_envs must be positive"),
+        (["--resume"], "--resume: no search cdc_formation_N4"),
+    ],
+)
+def test_a_sweep_that_every_trial_would_fail_is_refused_before_ray_starts(
+    tmp_path, capsys, flags, message
+):
+    sweep = load("sweep")
+    storage = tmp_path / "storage"
+    with pytest.raises(SystemExit) as exit_info:
+        sweep.main(["--storage", str(storage), "--output-dir", str(tmp_path / "out"), *flags])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not ray.is_initialized() and not storage.exists() and not (tmp_path / "out").exists()
