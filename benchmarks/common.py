@@ -20,10 +20,25 @@ from torchrl_cdc.training.cli import output_file
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def cpu_model() -> str | None:
+    """The CPU's name from ``/proc/cpuinfo`` (Linux), else ``None``."""
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return None
+
+
 def machine() -> dict[str, Any]:
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        # Timings move with the CPU (bfloat16 is several times slower without native support).
+        "cpu_model": cpu_model(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
         "torch": torch.__version__,
