@@ -148,12 +148,34 @@ def test_a_four_trial_sweep_writes_its_best_command_line(tmp_path, local_ray):
     ],
 )
 def test_a_sweep_that_every_trial_would_fail_is_refused_before_ray_starts(
-    tmp_path, capsys, flags, message
+    tmp_path, capsys, monkeypatch, flags, message
 ):
     sweep = load("sweep")
+    monkeypatch.setattr(sweep, "run_search", lambda args: pytest.fail("the search started"))
     storage = tmp_path / "storage"
     with pytest.raises(SystemExit) as exit_info:
         sweep.main(["--storage", str(storage), "--output-dir", str(tmp_path / "out"), *flags])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
-    assert not ray.is_initialized() and not storage.exists() and not (tmp_path / "out").exists()
+    assert not storage.exists() and not (tmp_path / "out").exists()
+
+
+def test_a_sweep_trial_restarted_in_its_folder_continues_its_run(tmp_path, monkeypatch):
+    """``--resume`` of an errored search restarts its trials in their folders; the trial must
+    continue the run there rather than be refused as a folder that already holds one."""
+    from types import SimpleNamespace
+
+    from ray import tune
+
+    sweep = load("sweep")
+    monkeypatch.setattr(
+        tune, "get_context", lambda: SimpleNamespace(get_trial_dir=lambda: str(tmp_path))
+    )
+    reported = []
+    monkeypatch.setattr(tune, "report", reported.append)
+    fixed = ["--frames", "2000", "--eval-every", "1000", "--logger", "none", *TINY]
+    sweep.trainable({"lr_actor": 1e-4}, fixed)
+    (tmp_path / "run" / "eval.json").unlink()  # as if the trial had died before the end
+    sweep.trainable({"lr_actor": 1e-4}, fixed)
+    assert (tmp_path / "run" / "eval.json").is_file()
+    assert [r["frames"] for r in reported][:2] == [1000, 2000]

@@ -148,6 +148,10 @@ def test_resume_with_more_frames_extends_a_finished_run(tmp_path, capsys):
     assert change["at_frames"] == 3_000 and change["code_version"]["commit"]
     final = load_checkpoint(out / "checkpoints" / "last.pt")
     assert final["recipe"]["counters"]["frames_seen"] == 4_500
+    # What a hyperparameter search's restarted trial builds (it once started a new run).
+    trainer = cli.trainer_from_flags(["cdc"], ["--resume", str(out), "--frames", "6000"])
+    assert Path(trainer.out_dir) == out and trainer.config.frames == 6_000
+    assert trainer.frames_done == 4_500
 
 
 def test_records_name_the_code_the_process_loaded(tmp_path, monkeypatch):

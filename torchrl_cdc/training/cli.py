@@ -183,13 +183,8 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
     parser = build_parser(algorithms, description)
     args = parser.parse_args(argv)
     command = shlex.join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
-    if args.resume is None and len(algorithms) > 1 and args.algorithm is None:
-        parser.error(f"--algorithm is required (one of {', '.join(algorithms)})")
     try:
-        if args.resume is not None:
-            trainer = _resume_trainer(args, command)
-        else:
-            trainer = _new_trainer(args, algorithms, command)
+        trainer = _trainer(args, algorithms, command)
     except (ValueError, FileExistsError, FileNotFoundError) as error:
         parser.error(str(error))
     try:
@@ -201,15 +196,23 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
 
 
 def trainer_from_flags(algorithms: list[str], argv: list[str], **trainer_options: Any) -> Trainer:
-    """A new run's :class:`Trainer` from command-line flags, as ``main`` builds it.
+    """The :class:`Trainer` that ``main`` builds from these flags: a new run, or with
+    ``--resume DIR`` the run in ``DIR`` continued.
 
     ``trainer_options`` go to the trainer (e.g. ``on_eval`` for a hyperparameter search).
     """
-    parser = build_parser(algorithms, "")
-    args = parser.parse_args(argv)
+    args = build_parser(algorithms, "").parse_args(argv)
+    return _trainer(args, algorithms, shlex.join(argv), **trainer_options)
+
+
+def _trainer(
+    args: argparse.Namespace, algorithms: list[str], command: str, **trainer_options: Any
+) -> Trainer:
+    if args.resume is not None:
+        return _resume_trainer(args, command, **trainer_options)
     if len(algorithms) > 1 and args.algorithm is None:
         raise ValueError(f"--algorithm is required (one of {', '.join(algorithms)})")
-    return _new_trainer(args, algorithms, shlex.join(argv), **trainer_options)
+    return _new_trainer(args, algorithms, command, **trainer_options)
 
 
 def format_report(report: dict[str, Any], out_dir: Path) -> str:
@@ -264,7 +267,7 @@ def _new_trainer(
     )
 
 
-def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:
+def _resume_trainer(args: argparse.Namespace, command: str, **trainer_options: Any) -> Trainer:
     algorithm, train_config, algo_config, saved = load_run_configs(args.resume)
     requested = getattr(args, "algorithm", None)
     if requested is not None and requested != algorithm:
@@ -295,4 +298,5 @@ def _resume_trainer(args: argparse.Namespace, command: str) -> Trainer:
         algorithm_config=algo_config.to_dict(),
         resume=True,
         command=saved.get("command", command),
+        **trainer_options,
     )
