@@ -16,7 +16,7 @@ a shared disk): each run is claimed with a ``<run name>.lock`` file there, so tw
 never train the same run, and a run another process has recorded meanwhile is not recorded
 twice. A lock left by a process that died on this host is taken over.
 
-    python benchmarks/compare.py --algorithms cdc maddpg ippo --scenarios formation --n-agents 4
+    python benchmarks/compare.py --algorithms cdc maddpg ippo-norm-adv --scenarios formation
     python benchmarks/compare.py --algorithms cdc-softmax cdc-mean cdc-knn cdc-mlp-critic
 """
 
@@ -516,7 +516,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "--algorithms", nargs="+", default=["cdc", "maddpg", "ippo"], choices=sorted(VARIANTS)
+        "--algorithms",
+        nargs="+",
+        default=["cdc", "maddpg", "ippo-norm-adv"],
+        choices=sorted(VARIANTS),
     )
     parser.add_argument(
         "--scenarios", nargs="+", default=list(BASIC_SIZE), choices=list(BASIC_SIZE)

@@ -51,7 +51,7 @@ PAPER_MADDPG = {
     ("line", 10): "reward −12.69 ± 2.11, success 0.04 ± 0.21",
     ("pack", 8): "targets caught 0.0 ± 0.05",
 }
-BASELINES = ("maddpg", "ippo")
+BASELINES = ("maddpg", "ippo-norm-adv")  # IPPO with normalised advantages (issue 21)
 # The paper's ablations (its Fig. 7 and the delta sweep of its Table 5) on Formation, N = 4.
 ABLATIONS = (
     "cdc-softmax",
@@ -357,7 +357,7 @@ def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[
     return lines
 
 
-MAIN_VARIANTS = ("cdc", "maddpg", "ippo", "ippo-norm-adv")
+MAIN_VARIANTS = ("cdc", *BASELINES)
 
 
 def eval_curve(run: dict) -> dict[int, float]:

@@ -7,6 +7,8 @@ from pathlib import Path
 
 from scripts import load_script
 
+BASELINES = ("maddpg", "ippo-norm-adv")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -79,7 +81,7 @@ def target_line(lines: list[str], start: str) -> str:
 
 def test_targets_judged_from_protocol_runs_only(tmp_path):
     cdc = [record("cdc", seed, success) for seed, success in enumerate((0.9, 1.0, 0.98))]
-    baselines = [record(name, seed, 0.0) for name in ("maddpg", "ippo") for seed in range(3)]
+    baselines = [record(name, seed, 0.0) for name in BASELINES for seed in range(3)]
     extended = record("cdc", 0, 0.0, frames=3_500_000, protocol_budget=False)
     lines = write_records(tmp_path, [*cdc, *baselines, extended])
     success = target_line(lines, "- formation, N = 4: holds;")
@@ -94,7 +96,7 @@ def test_targets_fail_and_stay_provisional_with_few_seeds(tmp_path):
         record("cdc", 0, 0.1),
         record("cdc", 1, 0.5),
         record("maddpg", 0, 0.2),
-        record("ippo", 0, 0.0),
+        record("ippo-norm-adv", 0, 0.0),
         record("cdc-mean", 0, 0.3),
     ]
     lines = write_records(tmp_path, records)
@@ -103,7 +105,7 @@ def test_targets_fail_and_stay_provisional_with_few_seeds(tmp_path):
     )
     ahead = target_line(lines, "- formation, N = 4 (success): ")
     assert "holds (provisional)" in ahead and "does not" not in ahead
-    assert ahead.endswith("Reward: cdc -5.50 ± 0.50, maddpg -5.00, ippo -5.00.")
+    assert ahead.endswith("Reward: cdc -5.50 ± 0.50, maddpg -5.00, ippo-norm-adv -5.00.")
     # The ablation is compared with the heat kernel on the seeds both have: seed 0 only.
     ablation = target_line(lines, "- cdc-mean, seeds [0]: ")
     assert "does not hold (provisional); cdc 0.10" in ablation
@@ -115,7 +117,7 @@ def test_target_cannot_be_judged_without_baselines(tmp_path):
     pack = record("cdc", 0, 0.0)
     pack.update(scenario="pack", run="cdc_pack_N4_s0", metrics={"targets_caught": {"mean": 5.0}})
     lines = write_records(tmp_path, [pack])
-    assert "pack, N = 4: cannot be judged, no maddpg, ippo run." in "\n".join(lines)
+    assert "pack, N = 4: cannot be judged, no maddpg, ippo-norm-adv run." in "\n".join(lines)
 
 
 def test_commands_name_the_start_commit_of_a_resumed_run_and_uncommitted_code(tmp_path):
