@@ -31,8 +31,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Set by the search for every trial (as are the searched flags), so a value after ``--`` would
 # be ignored or break every trial.
-OWNED_FLAGS = ("--scenario", "--n-agents", "--frames", "--seed", "--eval-every", "--out")
-OWNED_FLAGS += ("--resume", "--logger")
+OWNED_FLAGS = (
+    "--scenario",
+    "--n-agents",
+    "--frames",
+    "--seed",
+    "--eval-every",
+    "--out",
+    "--resume",
+    "--logger",
+)
 
 
 def search_space() -> dict[str, Any]:
