@@ -142,6 +142,8 @@ def describe(runs: list[dict], metric: str) -> str:
 
 # Issue 19: success at the paper's budget, every seed, and the heat kernel against the mean.
 PAPER_BUDGET_TARGETS = {("formation", 4): (0.9, 0.7), ("line", 4): (0.9, 0.7)}
+# The success level whose first greedy evaluation measures how fast a weighting learns.
+SUCCESS_LEVEL = 0.9
 HEAT_KERNEL_RIVALS = {
     ("formation", 4): ("cdc-mean", "cdc-softmax", "cdc-knn", "cdc-mlp-critic"),
     ("line", 4): ("cdc-mean",),
@@ -231,7 +233,9 @@ def rival_lines(
             f"{rival} {mean_std(metric_values(theirs, 'success'))}; ahead on "
             f"{seed_wins} of {len(seeds)} seeds; on reward {reward_word} "
             f"(cdc {mean_std(metric_values(mine, 'reward'))}, "
-            f"{rival} {mean_std(metric_values(theirs, 'reward'))})."
+            f"{rival} {mean_std(metric_values(theirs, 'reward'))}); greedy success first "
+            f"≥ {SUCCESS_LEVEL} at cdc {', '.join(map(frames_to_success, mine))}, "
+            f"{rival} {', '.join(map(frames_to_success, theirs))}."
         )
     if not_run:
         lines.append(f"  - heat kernel ahead of {', '.join(not_run)}: no run yet.")
@@ -360,16 +364,27 @@ def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[
 MAIN_VARIANTS = ("cdc", *BASELINES)
 
 
-def eval_curve(run: dict) -> dict[int, float]:
+def eval_curve(run: dict, column: str = "eval/reward") -> dict[int, float]:
     curves = RESULTS / "runs" / run["run"] / "curves.csv"
     if not curves.exists():
         return {}
     with curves.open() as handle:
         return {
-            int(row["frames"]): float(row["eval/reward"])
+            int(row["frames"]): float(row[column])
             for row in csv.DictReader(handle)
-            if row.get("phase") == "eval" and row.get("eval/reward")
+            if row.get("phase") == "eval" and row.get(column)
         }
+
+
+def frames_to_success(run: dict, level: float = SUCCESS_LEVEL) -> str:
+    """The first greedy evaluation's frame count at which the run's success reached ``level``
+    (``"never"``; ``"no curve"`` without one on record): how fast it learns, where the final
+    success of two weightings can tie."""
+    curve = eval_curve(run, "eval/success")
+    if not curve:
+        return "no curve"
+    reached = [frames for frames, value in curve.items() if value >= level]
+    return f"{min(reached) / 1e6:g}M" if reached else "never"
 
 
 def _draw_band(axis, label: str, runs: list[dict], colour) -> bool:

@@ -161,6 +161,32 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     assert "- line, N = 4: no CDC run yet." in lines
 
 
+def write_success_curve(results: Path, run: str, success_by_frames: dict[int, float]) -> None:
+    folder = results / "runs" / run
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = ["phase,frames,train/fps,eval/reward,eval/success", "train,1000,10.0,,"]
+    rows += [f"eval,{frames},,-5.0,{value}" for frames, value in success_by_frames.items()]
+    (folder / "curves.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_rival_lines_say_when_each_run_first_reached_the_success_level(tmp_path):
+    # Both end at success 1.0: the verdict ties, and the frames to 0.9 tell them apart.
+    cdc, mean = record("cdc", 0, 1.0), record("cdc-mean", 0, 1.0)
+    write_success_curve(tmp_path, cdc["run"], {1_000_000: 0.5, 1_300_000: 0.9, 2_500_000: 1.0})
+    write_success_curve(tmp_path, mean["run"], {1_300_000: 0.89, 2_200_000: 0.95, 2_500_000: 1.0})
+    lines = write_records(tmp_path, [cdc, mean, record("cdc-softmax", 0, 0.2)])
+    rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0])")
+    assert "does not hold (provisional);" in rival
+    assert rival.endswith("greedy success first ≥ 0.9 at cdc 1.3M, cdc-mean 2.2M.")
+    # A run without curves on record, or one that never got there, says so.
+    rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0])")
+    assert rival.endswith("at cdc 1.3M, cdc-softmax no curve.")
+    write_success_curve(tmp_path, "cdc-softmax_formation_N4_s0", {2_500_000: 0.2})
+    lines = write_records(tmp_path, [cdc, mean, record("cdc-softmax", 0, 0.2)])
+    rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0])")
+    assert rival.endswith("at cdc 1.3M, cdc-softmax never.")
+
+
 def test_another_schedule_is_judged_against_the_same_targets(tmp_path):
     candidate = "cdc-paper-schedule"
     cdc = [record("cdc", seed, 0.4) for seed in range(3)]
