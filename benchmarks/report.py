@@ -383,7 +383,8 @@ def frames_to_success(run: dict, level: float = SUCCESS_LEVEL) -> str:
     curve = eval_curve(run, "eval/success")
     if not curve:
         return "no curve"
-    reached = [frames for frames, value in curve.items() if value >= level]
+    # Success is a share of episodes stored in float32: 90 of 100 reads 0.89999998.
+    reached = [frames for frames, value in curve.items() if value >= level - 1e-6]
     return f"{min(reached) / 1e6:g}M" if reached else "never"
 
 
