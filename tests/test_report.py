@@ -172,7 +172,9 @@ def write_success_curve(results: Path, run: str, success_by_frames: dict[int, fl
 def test_rival_lines_say_when_each_run_first_reached_the_success_level(tmp_path):
     # Both end at success 1.0: the verdict ties, and the frames to 0.9 tell them apart.
     cdc, mean = record("cdc", 0, 1.0), record("cdc-mean", 0, 1.0)
-    write_success_curve(tmp_path, cdc["run"], {1_000_000: 0.5, 1_300_000: 0.8999999761581421, 2_500_000: 1.0})
+    # 90 of 100 episodes, as float32 stores it, counts as 0.9.
+    cdc_success = {1_000_000: 0.5, 1_300_000: 0.8999999761581421, 2_500_000: 1.0}
+    write_success_curve(tmp_path, cdc["run"], cdc_success)
     write_success_curve(tmp_path, mean["run"], {1_300_000: 0.89, 2_200_000: 0.95, 2_500_000: 1.0})
     lines = write_records(tmp_path, [cdc, mean, record("cdc-softmax", 0, 0.2)])
     rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0])")
