@@ -18,7 +18,6 @@ the starting commit (the run's ``config.json``) is the code a fresh run loaded.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import shlex
@@ -27,6 +26,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
+from torchrl_cdc.training.loggers import read_curves
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RECORDS = RESULTS / "runs.jsonl"
@@ -368,12 +368,11 @@ def eval_curve(run: dict, column: str = "eval/reward") -> dict[int, float]:
     curves = RESULTS / "runs" / run["run"] / "curves.csv"
     if not curves.exists():
         return {}
-    with curves.open() as handle:
-        return {
-            int(row["frames"]): float(row[column])
-            for row in csv.DictReader(handle)
-            if row.get("phase") == "eval" and row.get(column)
-        }
+    return {
+        int(row["frames"]): float(row[column])
+        for row in read_curves(curves)
+        if row.get("phase") == "eval" and row.get(column)
+    }
 
 
 def frames_to_success(run: dict, level: float = SUCCESS_LEVEL) -> str:
