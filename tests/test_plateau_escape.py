@@ -14,17 +14,15 @@ def load_plateau_escape():
     return load_script("benchmarks/plateau_escape.py")
 
 
-def write_curves(path: Path, evals: list[tuple[int, float]]) -> None:
+def write_curves(path: Path, evals: list[tuple[int, float]], column: str = "eval/reward") -> None:
     path.mkdir(parents=True)
     with (path / "curves.csv").open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=["phase", "frames", "train/fps", "eval/reward"])
+        writer = csv.DictWriter(handle, fieldnames=["phase", "frames", "train/fps", column])
         writer.writeheader()
-        for frames, reward in evals:
+        for frames, value in evals:
             # Training rows above the threshold must not count: only greedy evaluations do.
-            writer.writerow(
-                {"phase": "train", "frames": frames - 1, "train/fps": 1, "eval/reward": ""}
-            )
-            writer.writerow({"phase": "eval", "frames": frames, "eval/reward": reward})
+            writer.writerow({"phase": "train", "frames": frames - 1, "train/fps": 1, column: ""})
+            writer.writerow({"phase": "eval", "frames": frames, column: value})
 
 
 def record(variant: str, seed: int, **extra) -> dict:

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from scripts import load_script
+from test_plateau_escape import write_curves
 
 BASELINES = ("maddpg", "ippo-norm-adv")
 
@@ -162,11 +163,7 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
 
 
 def write_success_curve(results: Path, run: str, success_by_frames: dict[int, float]) -> None:
-    folder = results / "runs" / run
-    folder.mkdir(parents=True, exist_ok=True)
-    rows = ["phase,frames,train/fps,eval/reward,eval/success", "train,1000,10.0,,"]
-    rows += [f"eval,{frames},,-5.0,{value}" for frames, value in success_by_frames.items()]
-    (folder / "curves.csv").write_text("\n".join(rows) + "\n")
+    write_curves(results / "runs" / run, list(success_by_frames.items()), "eval/success")
 
 
 def test_rival_lines_say_when_each_run_first_reached_the_success_level(tmp_path):
