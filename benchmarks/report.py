@@ -144,6 +144,11 @@ def describe(runs: list[dict], metric: str) -> str:
 PAPER_BUDGET_TARGETS = {("formation", 4): (0.9, 0.7), ("line", 4): (0.9, 0.7)}
 # The success level whose first greedy evaluation measures how fast a weighting learns.
 SUCCESS_LEVEL = 0.9
+
+
+def reaches(share: float, level: float) -> bool:
+    """``share >= level`` for a success share stored in float32: 90 of 100 reads 0.89999998."""
+    return share >= level - 1e-6
 HEAT_KERNEL_RIVALS = {
     ("formation", 4): ("cdc-mean", "cdc-softmax", "cdc-knn", "cdc-mlp-critic"),
     ("line", 4): ("cdc-mean",),
@@ -197,7 +202,7 @@ def paper_budget_lines(records: list[dict]) -> list[str]:
 def success_verdict(runs: list[dict], mean_target: float, seed_floor: float) -> str:
     """Whether the runs' success meets the mean and per-seed targets, with the numbers."""
     values = metric_values(runs, "success")
-    holds = statistics.fmean(values) >= mean_target and min(values) >= seed_floor
+    holds = reaches(statistics.fmean(values), mean_target) and reaches(min(values), seed_floor)
     word = "holds" if holds else "does not hold"
     if len(runs) < PROTOCOL_SEEDS:
         word += " (provisional)"
@@ -298,7 +303,7 @@ def success_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[s
         mean = mean_of(cdc, "success")
         complete = len(cdc) >= PROTOCOL_SEEDS
         lines.append(
-            f"  - {task}, N = {n_agents}: {verdict(mean >= threshold, complete)}; "
+            f"  - {task}, N = {n_agents}: {verdict(reaches(mean, threshold), complete)}; "
             f"success {describe(cdc, 'success')} against {threshold}."
         )
     return lines
@@ -382,8 +387,7 @@ def frames_to_success(run: dict, level: float = SUCCESS_LEVEL) -> str:
     curve = eval_curve(run, "eval/success")
     if not curve:
         return "no curve"
-    # Success is a share of episodes stored in float32: 90 of 100 reads 0.89999998.
-    reached = [frames for frames, value in curve.items() if value >= level - 1e-6]
+    reached = [frames for frames, value in curve.items() if reaches(value, level)]
     return f"{min(reached) / 1e6:g}M" if reached else "never"
 
 

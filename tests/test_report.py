@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import torch
+
 from scripts import load_script
 from test_plateau_escape import write_curves
 
@@ -160,6 +162,22 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0])")
     assert "on reward behind (one seed, no spread to judge it by)" in rival
     assert "- line, N = 4: no CDC run yet." in lines
+
+
+def test_a_success_share_read_back_from_float32_meets_its_level(tmp_path):
+    # 90 of 100 episodes, as a float32 share, is 0.8999999761581421: it meets 0.9; 89 does not.
+    ninety, eighty_nine = (float(torch.tensor(share)) for share in (0.9, 0.89))
+    assert ninety < 0.9
+    lines = write_records(tmp_path, [record("cdc", seed, ninety) for seed in range(3)])
+    assert target_line(lines, "- formation, N = 4, success ≥ 0.9").startswith(
+        "- formation, N = 4, success ≥ 0.9 on average and ≥ 0.7 on every seed: holds;"
+    )
+    lines = write_records(tmp_path, [record("cdc", seed, eighty_nine) for seed in range(3)])
+    assert "every seed: does not hold;" in target_line(lines, "- formation, N = 4, success ≥")
+    shares = [0.94, 0.95, 0.96]
+    stored = [float(torch.tensor(share)) for share in shares]
+    lines = write_records(tmp_path, [record("cdc", seed, v) for seed, v in enumerate(stored)])
+    assert target_line(lines, "- formation, N = 4: holds;")
 
 
 def write_success_curve(results: Path, run: str, success_by_frames: dict[int, float]) -> None:
