@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import torch
-
 from scripts import load_script
 from test_plateau_escape import write_curves
 
