@@ -149,6 +149,8 @@ SUCCESS_LEVEL = 0.9
 def reaches(share: float, level: float) -> bool:
     """``share >= level`` for a success share stored in float32: 90 of 100 reads 0.89999998."""
     return share >= level - 1e-6
+
+
 HEAT_KERNEL_RIVALS = {
     ("formation", 4): ("cdc-mean", "cdc-softmax", "cdc-knn", "cdc-mlp-critic"),
     ("line", 4): ("cdc-mean",),
