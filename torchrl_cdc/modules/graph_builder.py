@@ -8,7 +8,8 @@ Implements the paper's Eq. 1 and Eq. 2 (Section 3.2):
 ``phi_s`` is one linear layer on ``c_uv`` by default (``strength_hidden_sizes=()``); the paper
 gives the graph-generation modules two hidden layers of 64, which ``strength_hidden_sizes=(64,
 64)`` restores. With ``phi_c`` already two layers deep, the linear read-out keeps the strength a
-direct function of the message, and CDC leaves Formation's plateau far earlier with it (see the
+direct function of the message; on the paper's update schedule CDC leaves Formation's plateau
+far earlier with it, on the default four updates of 512 the two depths learn alike so far (the
 README's "beyond the paper" list).
 
 Symmetry is exact: ``phi_c`` pools both orderings of the pair at its first hidden layer (see
