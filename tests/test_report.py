@@ -163,9 +163,14 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     assert "- line, N = 4: no CDC run yet." in lines
 
 
+def stored_in_float32(share: float) -> float:
+    """A success share as an evaluation reads it back from a float32 tensor."""
+    return float(torch.tensor(share, dtype=torch.float32))
+
+
 def test_a_success_share_read_back_from_float32_meets_its_level(tmp_path):
     # 90 of 100 episodes, as a float32 share, is 0.8999999761581421: it meets 0.9; 89 does not.
-    ninety, eighty_nine = (float(torch.tensor(share)) for share in (0.9, 0.89))
+    ninety, eighty_nine = stored_in_float32(0.9), stored_in_float32(0.89)
     assert ninety < 0.9
     lines = write_records(tmp_path, [record("cdc", seed, ninety) for seed in range(3)])
     assert target_line(lines, "- formation, N = 4, success ≥ 0.9").startswith(
@@ -173,9 +178,8 @@ def test_a_success_share_read_back_from_float32_meets_its_level(tmp_path):
     )
     lines = write_records(tmp_path, [record("cdc", seed, eighty_nine) for seed in range(3)])
     assert "every seed: does not hold;" in target_line(lines, "- formation, N = 4, success ≥")
-    shares = [0.94, 0.95, 0.96]
-    stored = [float(torch.tensor(share)) for share in shares]
-    lines = write_records(tmp_path, [record("cdc", seed, v) for seed, v in enumerate(stored)])
+    shares = [stored_in_float32(share) for share in (0.94, 0.95, 0.96)]
+    lines = write_records(tmp_path, [record("cdc", seed, v) for seed, v in enumerate(shares)])
     assert target_line(lines, "- formation, N = 4: holds;")
 
 
