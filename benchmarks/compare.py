@@ -4,9 +4,9 @@ Resumable and splittable: a run already recorded in ``benchmarks/results/runs.js
 skipped, so the grid can be finished over several sittings, or split with ``--algorithms``,
 ``--scenarios``, ``--n-agents`` and ``--seeds``. Each finished run appends one record (variant,
 algorithm, scenario, team size, seed, frames, wall time, code version, the final paper metrics
-and the exact command) and copies its ``eval.json``, ``curves.csv`` and ``learning_curve.png``
-to ``benchmarks/results/runs/<run name>/``. The paper's protocol: 3 seeds; basic sizes at 2.5M
-frames, scalable sizes at 1.5M.
+and the exact command, for a resumed run also the one that started it) and copies its
+``eval.json``, ``curves.csv`` and ``learning_curve.png`` to ``benchmarks/results/runs/<run
+name>/``. The paper's protocol: 3 seeds; basic sizes at 2.5M frames, scalable sizes at 1.5M.
 
 ``--ray [ADDRESS]`` runs the same grid on a Ray cluster instead, one task per run (see
 :func:`run_pending_on_ray` and the README's "Running on a cluster").
@@ -447,7 +447,17 @@ def make_record(
             ]
         ),
         "command": shlex.join(["python", *map(_relative, trained["command"][1:])]),
+        **_started_with(trained["command"], report),
     }
+
+
+def _started_with(command: Sequence[str], report: dict) -> dict:
+    """A resumed run's record keeps the command that started it beside the ``--resume`` one that
+    finished it (which names the run directory, not the flags)."""
+    if "--resume" not in command or "command" not in report:
+        return {}
+    script, *flags = shlex.split(report["command"])
+    return {"started_with": shlex.join(["python", f"examples/{script}", *flags])}
 
 
 def _relative(argument: str) -> str:

@@ -71,6 +71,32 @@ def test_an_interrupted_extension_still_names_its_shorter_run_when_resumed(tmp_p
     assert not (tmp_path / "cdc_line_N4_s1_f1500000" / compare.EXTENDED_FROM).exists()
 
 
+def test_a_resumed_run_records_the_command_that_started_it(tmp_path):
+    compare = load_compare()
+    compare.RESULTS = tmp_path / "results"
+    out = tmp_path / "runs" / "cdc_formation_N10_s0"
+    out.mkdir(parents=True)
+    started = "train_cdc.py --scenario formation --n-agents 10 --seed 0 --frames 1500000"
+    started += " --no-progress-bar --out runs/compare/cdc_formation_N10_s0"
+    report = {"algorithm": "cdc", "frames": 1_500_000, "command": started}
+    report |= {"train_seconds": 1.0, "frames_per_second": 1.0, "code_version": {}}
+    report |= {"metrics": {}, "primary_metric": "success"}
+    (out / "eval.json").write_text(json.dumps(report))
+    script = str(ROOT / "examples" / "train_cdc.py")
+    resumed = [sys.executable, script, "--resume", "runs/compare/cdc_formation_N10_s0"]
+    resumed += ["--frames", "1500000", "--no-progress-bar"]
+    trained = {"run": out.name, "out": str(out), "command": resumed, "extended_from": None}
+    trained["wall_seconds"] = 1.0
+    record = compare.make_record(trained, "cdc", "formation", 10, 0, 1_500_000, [])
+    assert record["command"].startswith("python examples/train_cdc.py --resume runs/compare/")
+    assert record["started_with"] == f"python examples/{started}"
+    fresh = [sys.executable, script, *started.split()[1:]]
+    record = compare.make_record(
+        {**trained, "command": fresh}, "cdc", "formation", 10, 0, 1_500_000, []
+    )
+    assert record["command"] == f"python examples/{started}" and "started_with" not in record
+
+
 def test_extend_needs_a_finished_run_with_fewer_frames(tmp_path):
     compare = load_compare()
     fake_run(tmp_path / "done", 2_500_000)
