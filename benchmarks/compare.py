@@ -457,7 +457,9 @@ def _started_with(command: Sequence[str], report: dict) -> dict:
     if "--resume" not in command or "command" not in report:
         return {}
     script, *flags = shlex.split(report["command"])
-    return {"started_with": shlex.join(["python", f"examples/{script}", *flags])}
+    return {
+        "started_with": shlex.join(["python", _relative(str(ROOT / "examples" / script)), *flags])
+    }
 
 
 def _relative(argument: str) -> str:
