@@ -26,7 +26,11 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--n-agents", type=int, default=None)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
+    parser.add_argument(
+        "--checkpoint",
+        default="best.pt",
+        help="a file in DIR/checkpoints: best.pt, last.pt or an evaluation's policy_<frames>.pt",
+    )
     parser.add_argument("--seed", type=int, default=12_345)
     parser.add_argument("--device", default=None)
     parser.add_argument("--json", type=output_file(".json"), help="also write the result here")

@@ -469,3 +469,34 @@ def test_steps_per_batch_must_be_positive_when_given():
 
     with pytest.raises(ValueError, match="steps_per_batch must be positive"):
         TrainConfig(steps_per_batch=0).validate()
+
+
+def test_every_evaluated_policy_is_kept_and_can_be_evaluated_again(tmp_path, capsys):
+    from torchrl_cdc.training.loggers import read_curves
+
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--eval-every", "1500"))
+    evals = [row for row in read_curves(out / "curves.csv") if row["phase"] == "eval"]
+    snapshots = sorted((out / "checkpoints").glob("policy_*.pt"))
+    assert len(evals) >= 2 and len(snapshots) == len(evals)
+    for row, path in zip(evals, snapshots):
+        state = load_checkpoint(path)
+        assert set(state) == {"policy", "frames_done", "eval_metrics"}
+        assert state["frames_done"] == int(row["frames"])
+        assert state["eval_metrics"]["reward"]["mean"] == pytest.approx(float(row["eval/reward"]))
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import evaluate as evaluate_script
+    finally:
+        sys.path.pop(0)
+    first = snapshots[0]
+    result = evaluate_script.main([str(out), "--checkpoint", first.name, "--episodes", "2"])
+    assert result["checkpoint"] == first.name
+    assert result["checkpoint_frames"] == int(evals[0]["frames"])
+    with pytest.raises(SystemExit):
+        evaluate_script.main([str(out), "--checkpoint", "policy_0000000007.pt"])
+    assert f"it has: best.pt, last.pt, {first.name}" in capsys.readouterr().err
+
+    quiet = tmp_path / "without"
+    cli.main(["cdc"], "test", tiny(quiet, "--eval-every", "1500", "--no-keep-eval-policies"))
+    assert not list((quiet / "checkpoints").glob("policy_*.pt"))

@@ -72,6 +72,12 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def eval_policy_name(frames: int) -> str:
+    """The policy-only checkpoint of the evaluation at ``frames`` (zero-padded: names sort in
+    frame order)."""
+    return f"policy_{frames:010d}.pt"
+
+
 class CorruptCheckpointError(ValueError):
     """A checkpoint file exists but cannot be read (truncated, overwritten, not a checkpoint)."""
 

@@ -73,6 +73,10 @@ class TrainConfig:
     logger: str = "csv"
     wandb_project: str = "torchrl-cdc"
     save_buffer: bool = True
+    # A policy-only checkpoint per evaluation (checkpoints/policy_<frames>.pt, about 80 kB
+    # each): best.pt follows the evaluation reward, as the paper's best model does, and these
+    # keep every other evaluated point re-evaluable (e.g. one whose success was higher).
+    keep_eval_policies: bool = True
     # last.pt is also written at least this often (besides after every evaluation), so a kill
     # loses a bounded time whatever the team size.
     checkpoint_every_seconds: float = 300.0

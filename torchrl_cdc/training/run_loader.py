@@ -3,7 +3,7 @@
 The one way every consumer (resume, ``evaluate_run``, the communication analysis, team-size
 transfer) reads a run directory: ``config.json`` -> :func:`load_run_configs`; the run's task
 settings -> :meth:`TrainConfig.env_factory <torchrl_cdc.training.TrainConfig.env_factory>`;
-``checkpoints/<name>`` (falling back to ``last.pt``) -> :func:`load_run`.
+``checkpoints/<name>`` (``best.pt`` falling back to ``last.pt``) -> :func:`load_run`.
 """
 
 from __future__ import annotations
@@ -106,9 +106,11 @@ def load_run(
 ) -> LoadedRun:
     """Rebuild the greedy policy of ``run_dir`` for ``env`` (any team size) and load its weights.
 
-    ``checkpoint`` falls back to ``last.pt`` when missing. The policy's parameters are shared by
-    all agents, so ``env`` may have another team size than the run was trained with (the
-    critic is not needed: a fixed-size MLP critic is swapped for the recurrent one).
+    ``checkpoint`` names a file in ``run_dir/checkpoints`` (``best.pt``, ``last.pt`` or an
+    evaluation's ``policy_<frames>.pt``); a missing ``best.pt`` falls back to ``last.pt``.
+    The policy's parameters are shared by all agents, so ``env`` may have another team size
+    than the run was trained with (the critic is not needed: a fixed-size MLP critic is
+    swapped for the recurrent one).
 
     ``with_recipe=True`` also restores the whole recipe (critic, targets, optimisers) from the
     checkpoint and returns it as ``LoadedRun.recipe``, for analyses that query the critic; it
@@ -120,8 +122,14 @@ def load_run(
     # run_device was already decided (and warned about) when the env was made.
     device = run_device(train_config, device if device is not None else env.device)
     path = run_dir / "checkpoints" / checkpoint
-    if not path.is_file():
+    if not path.is_file() and checkpoint == "best.pt":
+        # A run whose evaluations were all non-finite never wrote best.pt.
         path = run_dir / "checkpoints" / "last.pt"
+    if not path.is_file():
+        saved = sorted(p.name for p in (run_dir / "checkpoints").glob("*.pt"))
+        raise FileNotFoundError(
+            f"{run_dir} has no checkpoint {checkpoint!r}; it has: {', '.join(saved) or 'none'}"
+        )
     state = load_checkpoint(path, map_location=device)
     n_agents = env.full_action_spec[AGENTS.action].shape[-2]
     if getattr(algo_config, "critic", None) == "mlp" and n_agents != train_config.n_agents:

@@ -6,7 +6,8 @@ Outputs in the run directory:
 * ``curves.csv``: training and evaluation curves (plus the chosen logger's own files in ``logs/``);
 * ``checkpoints/last.pt`` (with the replay buffer, for resume; written after every evaluation
   and at least every ``checkpoint_every_seconds``) and ``checkpoints/best.pt`` (the policy with
-  the best evaluation reward, as the paper reports its best model);
+  the best evaluation reward, as the paper reports its best model), and with
+  ``keep_eval_policies`` a policy-only ``checkpoints/policy_<frames>.pt`` per evaluation;
 * ``eval.json``: the final evaluation (``final_eval_episodes`` greedy episodes of the best model,
   and of the last one) with the measured frames/s;
 * ``learning_curve.png``.
@@ -49,6 +50,7 @@ from torchrl_cdc.training.buffer_io import (
     restore_replay_buffer,
 )
 from torchrl_cdc.training.checkpoint import (
+    eval_policy_name,
     load_checkpoint,
     rng_state,
     save_checkpoint,
@@ -343,6 +345,15 @@ class Trainer:
         row = {"phase": "eval", "frames": self.frames_done}
         row.update({f"eval/{name}": stats["mean"] for name, stats in metrics.items()})
         self._log(row)
+        if self.config.keep_eval_policies:
+            save_checkpoint(
+                self.checkpoint_dir / eval_policy_name(self.frames_done),
+                {
+                    "policy": self.recipe.policy.state_dict(),
+                    "frames_done": self.frames_done,
+                    "eval_metrics": metrics,
+                },
+            )
         reward = metrics["reward"]["mean"]
         if math.isfinite(reward) and reward > self.best_eval_reward:
             self.best_eval_reward = metrics["reward"]["mean"]
