@@ -627,17 +627,19 @@ def main() -> None:
         print(" ", run_name(variant, scenario, n_agents, seed, frames))
     if args.dry_run:
         return
+    # absolute(), not resolve(): a runs folder linked into the checkout from elsewhere (one that
+    # outlives a worktree) is still recorded as the repository-relative path it was given.
     if args.ray is not None:
         failed = run_pending_on_ray(
             pending,
-            args.runs_dir.resolve(),
+            args.runs_dir.absolute(),
             extra,
             args.extend,
             args.ray or None,
             args.cpus_per_run,
         )
     else:
-        failed = run_pending(pending, args.runs_dir.resolve(), extra, args.extend, args.jobs)
+        failed = run_pending(pending, args.runs_dir.absolute(), extra, args.extend, args.jobs)
     if failed:
         raise SystemExit(f"{len(failed)} runs failed (rerun to resume them): {', '.join(failed)}")
 
@@ -729,7 +731,7 @@ def run_pending_on_ray(
         num_cpus=cpus_per_run, max_retries=max_retries, retry_exceptions=False
     )
     futures = {
-        task.remote(*run, Path(runs_dir).resolve(), extra, extend, cpus_per_run): run
+        task.remote(*run, Path(runs_dir).absolute(), extra, extend, cpus_per_run): run
         for run in pending
     }
     failed: list[str] = []

@@ -368,3 +368,26 @@ def test_grid_sizes_and_budgets_must_be_positive_and_the_runs_dir_a_folder(tmp_p
     with pytest.raises(SystemExit):
         compare.parse_args(["--runs-dir", str(tmp_path / "file")])
     assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_a_runs_folder_linked_into_the_checkout_is_recorded_relative(tmp_path, monkeypatch):
+    compare = load_compare()
+    repo, elsewhere = tmp_path / "repo", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (repo / "runs").mkdir(parents=True)
+    (repo / "runs" / "persist").symlink_to(elsewhere)
+    monkeypatch.setattr(compare, "ROOT", repo)
+    monkeypatch.setattr(compare, "recorded", lambda: set())
+    monkeypatch.chdir(repo)
+    given = {}
+
+    def fake_run_pending(pending, runs_dir, extra, extend, jobs):
+        given["runs_dir"] = runs_dir
+        return []
+
+    monkeypatch.setattr(compare, "run_pending", fake_run_pending)
+    argv = ["compare.py", "--algorithms", "cdc", "--scenarios", "formation", "--seeds", "0"]
+    monkeypatch.setattr(sys, "argv", [*argv, "--runs-dir", "runs/persist"])
+    compare.main()
+    out = given["runs_dir"] / "cdc_formation_N4_s0"
+    assert compare._relative(str(out)) == "runs/persist/cdc_formation_N4_s0"
