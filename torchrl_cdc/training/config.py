@@ -73,7 +73,7 @@ class TrainConfig:
     logger: str = "csv"
     wandb_project: str = "torchrl-cdc"
     save_buffer: bool = True
-    # A policy-only checkpoint per evaluation (checkpoints/policy_<frames>.pt, about 80 kB
+    # A policy-only checkpoint per evaluation (checkpoints/policy_<frames>.pt, about 90 kB
     # each): best.pt follows the evaluation reward, as the paper's best model does, and these
     # keep every other evaluated point re-evaluable (e.g. one whose success was higher).
     keep_eval_policies: bool = True
