@@ -629,17 +629,18 @@ def main() -> None:
         return
     # absolute(), not resolve(): a runs folder linked into the checkout from elsewhere (one that
     # outlives a worktree) is still recorded as the repository-relative path it was given.
+    runs_dir = args.runs_dir.absolute()
     if args.ray is not None:
         failed = run_pending_on_ray(
             pending,
-            args.runs_dir.absolute(),
+            runs_dir,
             extra,
             args.extend,
             args.ray or None,
             args.cpus_per_run,
         )
     else:
-        failed = run_pending(pending, args.runs_dir.absolute(), extra, args.extend, args.jobs)
+        failed = run_pending(pending, runs_dir, extra, args.extend, args.jobs)
     if failed:
         raise SystemExit(f"{len(failed)} runs failed (rerun to resume them): {', '.join(failed)}")
 
