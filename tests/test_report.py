@@ -222,6 +222,14 @@ def test_another_schedule_is_judged_against_the_same_targets(tmp_path):
     assert ": does not hold; " in line and "(seeds: 1.00, 0.90, 0.60)" in line
     formation = target_line(lines, "- formation, N = 4, success ≥ 0.9")
     assert ": does not hold; 0.40 ± 0.00" in formation  # the default's verdict is its own
+    # Its rows are on the page of CDC's other configurations, the ablations' on the results page.
+    lines = write_records(tmp_path, [*cdc, *tried, record("cdc-mean", 0, 0.5)])
+    rows = {line.split(" | ")[0] for line in lines if line.startswith("| ")}
+    assert {"| cdc", "| cdc-mean"} <= rows and f"| {candidate}" not in rows
+    other = (tmp_path / "other_configurations.md").read_text().splitlines()
+    assert any(line.startswith(f"| {candidate} | 3 | 2,500,000 |") for line in other)
+    assert not any(line.startswith("| cdc |") for line in other)
+    assert "[other_configurations.md](other_configurations.md)" in "\n".join(lines)
 
 
 def test_one_command_per_row_for_all_its_seeds_and_a_link_to_the_screen(tmp_path):
