@@ -476,6 +476,7 @@ INTRODUCTION = [
 ]
 
 
+RESULTS_PAGE = "README.md"
 OTHER_BUDGETS = "other_budgets.md"
 OTHER_BUDGETS_INTRODUCTION = [
     "# Runs at other budgets",
@@ -501,14 +502,21 @@ OTHER_CONFIGURATIONS_INTRODUCTION = [
 ]
 
 
+# The results page holds these at the protocol's budget, so it stays short as the grid fills.
+RESULTS_PAGE_VARIANTS = frozenset(("cdc", *ABLATIONS, *BASELINES))
+
+
 def results_page(record: dict) -> str:
-    """The page a run's row goes to: the results page holds CDC's defaults, the paper's
-    ablations and the baselines at the protocol's budget, so it stays short as the grid fills."""
+    """The page a run's row goes to."""
     if not record.get("protocol_budget", True):
         return OTHER_BUDGETS
-    if record["variant"] in ("cdc", *ABLATIONS, *BASELINES):
-        return "README.md"
+    if record["variant"] in RESULTS_PAGE_VARIANTS:
+        return RESULTS_PAGE
     return OTHER_CONFIGURATIONS
+
+
+def write_page(name: str, lines: list[str]) -> None:
+    (RESULTS / name).write_text("\n".join(lines).rstrip("\n") + "\n")
 
 
 def row_command(runs: list[dict]) -> str:
@@ -587,7 +595,7 @@ def main() -> None:
     records = load_records()
     pages: dict[str, dict[tuple[str, int], dict[str, list[dict]]]] = {
         page: defaultdict(lambda: defaultdict(list))
-        for page in ("README.md", OTHER_CONFIGURATIONS, OTHER_BUDGETS)
+        for page in (RESULTS_PAGE, OTHER_CONFIGURATIONS, OTHER_BUDGETS)
     }
     for record in records:
         task = (record["scenario"], record["n_agents"])
@@ -597,11 +605,11 @@ def main() -> None:
         lines += paper_budget_lines(records)
         lines += scalable_lines(records)
         lines += target_lines(records)
-    for (task, n_agents), by_variant in sorted(pages["README.md"].items()):
+    for (task, n_agents), by_variant in sorted(pages[RESULTS_PAGE].items()):
         lines += task_section(task, n_agents, by_variant)
     if not records:
         lines.append("No runs recorded yet.")
-    (RESULTS / "README.md").write_text("\n".join(lines).rstrip("\n") + "\n")
+    write_page(RESULTS_PAGE, lines)
     for page, introduction in (
         (OTHER_CONFIGURATIONS, OTHER_CONFIGURATIONS_INTRODUCTION),
         (OTHER_BUDGETS, OTHER_BUDGETS_INTRODUCTION),
@@ -609,9 +617,9 @@ def main() -> None:
         other = list(introduction)
         for (task, n_agents), by_variant in sorted(pages[page].items()):
             other += task_section(task, n_agents, by_variant, curves=False)
-        (RESULTS / page).write_text("\n".join(other).rstrip("\n") + "\n")
+        write_page(page, other)
     print(
-        f"wrote {RESULTS / 'README.md'}, {OTHER_CONFIGURATIONS} and {OTHER_BUDGETS} "
+        f"wrote {RESULTS / RESULTS_PAGE}, {OTHER_CONFIGURATIONS} and {OTHER_BUDGETS} "
         f"from {len(records)} runs"
     )
 

@@ -222,7 +222,7 @@ def test_another_schedule_is_judged_against_the_same_targets(tmp_path):
     assert ": does not hold; " in line and "(seeds: 1.00, 0.90, 0.60)" in line
     formation = target_line(lines, "- formation, N = 4, success ≥ 0.9")
     assert ": does not hold; 0.40 ± 0.00" in formation  # the default's verdict is its own
-    # Its rows are on the page of CDC's other configurations, the ablations' on the results page.
+    # Its rows are on the other-configurations page, the ablations' on the results page.
     lines = write_records(tmp_path, [*cdc, *tried, record("cdc-mean", 0, 0.5)])
     rows = {line.split(" | ")[0] for line in lines if line.startswith("| ")}
     assert {"| cdc", "| cdc-mean"} <= rows and f"| {candidate}" not in rows
