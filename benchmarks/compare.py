@@ -5,8 +5,10 @@ skipped, so the grid can be finished over several sittings, or split with ``--al
 ``--scenarios``, ``--n-agents`` and ``--seeds``. Each finished run appends one record (variant,
 algorithm, scenario, team size, seed, frames, wall time, code version, the final paper metrics
 and the exact command, for a resumed run also the one that started it) and copies its
-``eval.json``, ``curves.csv`` and ``learning_curve.png`` to ``benchmarks/results/runs/<run
-name>/``. The paper's protocol: 3 seeds; basic sizes at 2.5M frames, scalable sizes at 1.5M.
+``config.json``, ``eval.json``, ``curves.csv``, ``learning_curve.png`` and the weights of its
+best policy (``checkpoints/best.pt``, the policy alone) to ``benchmarks/results/runs/<run
+name>/``, a folder ``load_run`` and ``examples/evaluate.py`` read. The paper's protocol: 3
+seeds; basic sizes at 2.5M frames, scalable sizes at 1.5M.
 
 ``--ray [ADDRESS]`` runs the same grid on a Ray cluster instead, one task per run (see
 :func:`run_pending_on_ray` and the README's "Running on a cluster").
@@ -35,6 +37,8 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
+
+from torchrl_cdc.training.checkpoint import save_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -420,6 +424,10 @@ def make_record(
     for artefact in ("eval.json", "curves.csv", "learning_curve.png", "config.json"):
         if (out / artefact).exists():
             shutil.copy2(out / artefact, saved / artefact)
+    if (out / "checkpoints" / "best.pt").is_file():
+        # The evaluated policy's weights, so that the results copy stays loadable (evaluation,
+        # analyses, team-size transfer) after the runs folder is gone.
+        save_policy(out / "checkpoints" / "best.pt", saved / "checkpoints" / "best.pt")
     return {
         "run": name,
         "variant": variant,
@@ -630,6 +638,7 @@ def main() -> None:
     # absolute(), not resolve(): a runs folder linked into the checkout from elsewhere (one that
     # outlives a worktree) is still recorded as the repository-relative path it was given.
     runs_dir = args.runs_dir.absolute()
+    save_missing_policies(runs_dir)
     if args.ray is not None:
         failed = run_pending_on_ray(
             pending,
@@ -643,6 +652,28 @@ def main() -> None:
         failed = run_pending(pending, runs_dir, extra, args.extend, args.jobs)
     if failed:
         raise SystemExit(f"{len(failed)} runs failed (rerun to resume them): {', '.join(failed)}")
+
+
+def save_missing_policies(runs_dir: Path) -> list[str]:
+    """Give the results copies of recorded runs that lack one (collected before copies carried
+    policies) the best policy of the same finished run in ``runs_dir``; returns their names.
+
+    The run in ``runs_dir`` counts as the recorded one only if its final metrics are the
+    record's."""
+    saved = []
+    for record in load_records():
+        copy = RESULTS / "runs" / record["run"]
+        run = runs_dir / record["run"]
+        if (copy / "checkpoints" / "best.pt").is_file() or not (run / "eval.json").is_file():
+            continue
+        if json.loads((run / "eval.json").read_text())["metrics"] != record["metrics"]:
+            continue
+        if (run / "checkpoints" / "best.pt").is_file():
+            save_policy(run / "checkpoints" / "best.pt", copy / "checkpoints" / "best.pt")
+            saved.append(record["run"])
+    if saved:
+        print(f"saved the best policy of {len(saved)} recorded runs: {', '.join(saved)}")
+    return saved
 
 
 def run_claimed(

@@ -14,10 +14,8 @@ import json
 import sys
 from pathlib import Path
 
-import torch
-
 from torchrl_cdc.pretrained import PRETRAINED_DIR
-from torchrl_cdc.training.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_cdc.training.checkpoint import save_policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -26,19 +24,12 @@ from relative_paths import relative  # noqa: E402
 
 def export(run_dir: Path, name: str) -> Path:
     report = json.loads((run_dir / "eval.json").read_text())  # a finished run only
-    state = load_checkpoint(run_dir / "checkpoints" / "best.pt")
     folder = PRETRAINED_DIR / name
-    (folder / "checkpoints").mkdir(parents=True, exist_ok=True)
+    # The weights first: a policy with non-finite weights leaves no half-written folder.
+    save_policy(run_dir / "checkpoints" / "best.pt", folder / "checkpoints" / "best.pt")
     # Machine paths (the run's --out) are not shipped.
     (folder / "config.json").write_text(relative((run_dir / "config.json").read_text()))
     (folder / "eval.json").write_text(relative(json.dumps(report, indent=2) + "\n"))
-    policy = {key: value.clone() for key, value in state["policy"].items()}
-    if not all(torch.isfinite(v).all() for v in policy.values() if v.is_floating_point()):
-        raise SystemExit(f"{run_dir}: the best policy has non-finite weights")
-    save_checkpoint(
-        folder / "checkpoints" / "best.pt",
-        {"policy": policy, "frames_done": int(state["frames_done"])},
-    )
     return folder
 
 

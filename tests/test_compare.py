@@ -231,10 +231,12 @@ def test_the_ippo_heat_kernel_grid_is_a_compare_variant(tmp_path):
 def test_ippo_with_and_without_the_heat_kernel_trains_through_compare(tmp_path):
     """What examples/ippo_heat_kernel.py's grid asserted, now that the grid is compare.py's."""
     import math
+    import shutil
 
     import torch
 
     from torchrl_cdc.analysis import rollout_run
+    from torchrl_cdc.training.checkpoint import load_checkpoint
 
     compare = load_compare()
     compare.RESULTS, compare.RECORDS = tmp_path / "results", tmp_path / "results" / "runs.jsonl"
@@ -254,6 +256,12 @@ def test_ippo_with_and_without_the_heat_kernel_trains_through_compare(tmp_path):
             assert math.isfinite(stats["mean"]) and math.isfinite(stats["std"])
         saved = compare.RESULTS / "runs" / record["run"]
         assert (saved / "eval.json").is_file() and (saved / "curves.csv").is_file()
+        # The results copy carries the best policy's weights alone, and acts without the run.
+        copied = load_checkpoint(saved / "checkpoints" / "best.pt")
+        best = load_checkpoint(runs_dir / record["run"] / "checkpoints" / "best.pt")
+        assert set(copied) == {"policy", "frames_done"}
+        for key, value in best["policy"].items():
+            torch.testing.assert_close(copied["policy"][key], value)
     # A finished run is reused, not trained again.
     heat_run = runs_dir / records["ippo-heat-kernel"]["run"]
     finished = (heat_run / "eval.json").stat().st_mtime_ns
@@ -265,6 +273,10 @@ def test_ippo_with_and_without_the_heat_kernel_trains_through_compare(tmp_path):
     assert loaded.algorithm == "ippo_heat_kernel"
     assert rollout.heat_kernel.shape == (2, 3, 4, 4)
     assert torch.isfinite(rollout.heat_kernel).all()
+    # ... and act the same from the results copy once the runs folder is gone.
+    shutil.rmtree(runs_dir)
+    from_copy, _ = rollout_run(compare.RESULTS / "runs" / heat_run.name, episodes=2, max_steps=3)
+    torch.testing.assert_close(from_copy.heat_kernel, rollout.heat_kernel)
 
 
 def test_a_run_started_with_other_flags_is_neither_reused_nor_resumed(tmp_path):
@@ -391,3 +403,28 @@ def test_a_runs_folder_linked_into_the_checkout_is_recorded_relative(tmp_path, m
     compare.main()
     out = given["runs_dir"] / "cdc_formation_N4_s0"
     assert compare._relative(str(out)) == "runs/persist/cdc_formation_N4_s0"
+
+
+def test_recorded_runs_collected_without_their_policy_get_it_from_the_same_run(tmp_path):
+    import torch
+
+    from torchrl_cdc.training.checkpoint import load_checkpoint, save_checkpoint
+
+    compare = load_compare()
+    compare.RESULTS, compare.RECORDS = tmp_path / "results", tmp_path / "results" / "runs.jsonl"
+    runs_dir = tmp_path / "runs"
+    records = []
+    for name, run_metrics in (("same", {"success": 1.0}), ("retrained", {"success": 0.5})):
+        (compare.RESULTS / "runs" / name).mkdir(parents=True)
+        (runs_dir / name / "checkpoints").mkdir(parents=True)
+        (runs_dir / name / "eval.json").write_text(json.dumps({"metrics": run_metrics}))
+        state = {"policy": {"weight": torch.ones(2)}, "recipe": {}, "frames_done": 7}
+        save_checkpoint(runs_dir / name / "checkpoints" / "best.pt", state)
+        records.append({"run": name, "metrics": {"success": 1.0}})
+    compare.RECORDS.write_text("".join(json.dumps(r) + "\n" for r in records))
+
+    assert compare.save_missing_policies(runs_dir) == ["same"]
+    state = load_checkpoint(compare.RESULTS / "runs" / "same" / "checkpoints" / "best.pt")
+    assert set(state) == {"policy", "frames_done"} and state["frames_done"] == 7
+    assert not (compare.RESULTS / "runs" / "retrained" / "checkpoints").exists()
+    assert compare.save_missing_policies(runs_dir) == []  # nothing left to save

@@ -72,6 +72,19 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def save_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:
+    """Write the policy weights of checkpoint ``source`` alone (and the frame they were saved
+    at) to ``dest``: what :func:`~torchrl_cdc.training.load_run` needs to act, a few hundred
+    kilobytes where a training checkpoint carries critic, optimisers and replay buffer."""
+    state = load_checkpoint(source)
+    # Cloned, so that a weight viewing a larger storage does not save all of it.
+    policy = {key: value.clone() for key, value in state["policy"].items()}
+    if not all(torch.isfinite(v).all() for v in policy.values() if v.is_floating_point()):
+        raise ValueError(f"{source}: the policy has non-finite weights")
+    Path(dest).parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(dest, {"policy": policy, "frames_done": int(state["frames_done"])})
+
+
 def eval_policy_name(frames: int) -> str:
     """The policy-only checkpoint of the evaluation at ``frames`` (zero-padded: names sort in
     frame order)."""
