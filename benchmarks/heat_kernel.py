@@ -11,8 +11,17 @@ the reference ran, and timed once more on one thread for context: the machine is
 two threads suffer most when another process holds a core. Results go to
 ``benchmarks/results/heat_kernel.json``.
 
+With ``--graphs-from RUN ...`` the graphs are instead the strengths a trained policy produces:
+greedy episodes of each run's ``best.pt`` (a run folder or a shipped policy), sampled to the
+batch, with the team size the run was trained at. Trained graphs diffuse differently from
+random ones (the stable times ``p_hat`` lie later at N = 10), which the search's cost depends
+on; the table then also gives the distribution of the latest ``p_hat`` index per graph. Results
+go to ``heat_kernel_trained.json`` (``--output`` renames either file).
+
     python benchmarks/heat_kernel.py [--n-agents 4 10] [--batch 1024] [--repeats 30]
         [--reference-batch 1024] [--reference-repeats 3]
+    python benchmarks/heat_kernel.py --graphs-from torchrl_cdc/pretrained/formation_N4 \
+        benchmarks/results/runs/cdc_formation_N10_s2 --reference-batch 64
 
 Targets (2-core CPU): at most 10 ms for N = 4 and 40 ms for N = 10, and at least 100x faster
 than the reference.
@@ -38,7 +47,17 @@ sys.path.insert(0, str(ROOT / "tests"))
 from common import write_result  # noqa: E402
 from test_heat_kernel import reference_stable_heat_kernel  # noqa: E402
 
+from torchrl_cdc.analysis import rollout_run  # noqa: E402
+from torchrl_cdc.keys import AGENTS  # noqa: E402
 from torchrl_cdc.modules import stable_heat_kernel  # noqa: E402
+from torchrl_cdc.modules.heat_kernel import (  # noqa: E402
+    DEFAULT_DELTA,
+    _components,
+    _normalized_laplacian,
+    _prepare_strength,
+    _stable_search,
+    default_times,
+)
 
 TARGET_MS = {4: 10.0, 10: 40.0}
 TARGET_SPEEDUP = 100.0
@@ -49,6 +68,28 @@ def sigmoid_graphs(batch: int, n: int, seed: int) -> torch.Tensor:
     gen = torch.Generator().manual_seed(seed)
     s = torch.sigmoid(torch.randn(batch, n, n, generator=gen))
     return 0.5 * (s + s.mT)
+
+
+def trained_graphs(run_dir: Path, batch: int, seed: int, episodes: int) -> torch.Tensor:
+    """``batch`` strength matrices drawn from greedy episodes of the run's ``best.pt``."""
+    rollout, _ = rollout_run(run_dir, episodes=episodes)
+    strength = rollout.rollout.get(AGENTS.connectivity).float()
+    n = strength.shape[-1]
+    strength = strength.reshape(-1, n, n)
+    pick = torch.randint(
+        0, strength.shape[0], (batch,), generator=torch.Generator().manual_seed(seed)
+    )
+    return strength[pick].contiguous()
+
+
+def latest_stable_index(strength: torch.Tensor) -> dict[str, float]:
+    """Quantiles over graphs of the largest grid index ``p_hat`` takes in the graph."""
+    s = _prepare_strength(strength, None)
+    evals, evecs = torch.linalg.eigh(_normalized_laplacian(s))
+    index, _ = _stable_search(evals, evecs, default_times(), DEFAULT_DELTA, ~_components(s))
+    latest = index.flatten(1).amax(1).double()
+    levels = torch.tensor([0.5, 0.9, 0.99, 1.0], dtype=torch.float64)
+    return dict(zip(("median", "p90", "p99", "max"), torch.quantile(latest, levels).tolist()))
 
 
 def forward_backward(function: Callable, strength: torch.Tensor, weight: torch.Tensor):
@@ -107,6 +148,15 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--reference-batch", type=int, default=1024)
     parser.add_argument("--reference-repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--graphs-from",
+        type=Path,
+        nargs="+",
+        metavar="RUN",
+        help="time on the strengths of these trained runs' policies instead of random graphs",
+    )
+    parser.add_argument("--episodes", type=int, default=4, help="greedy episodes per run")
+    parser.add_argument("--output", help="result file name")
     parser.add_argument("--no-write", action="store_true", help="print only")
     return parser.parse_args()
 
@@ -138,9 +188,9 @@ def time_reference(ref_strength: torch.Tensor, ref_weight: torch.Tensor, repeats
     )
 
 
-def measure(n: int, args: argparse.Namespace) -> tuple[dict, tuple]:
-    """Times one team size; returns its JSON entry and its table row."""
-    strength = sigmoid_graphs(args.batch, n, args.seed + n)
+def measure(strength: torch.Tensor, args: argparse.Namespace) -> tuple[dict, tuple]:
+    """Times one batch of graphs; returns its JSON entry and its table row."""
+    n = strength.shape[-1]
     weight = torch.randn(args.batch, n, n, generator=torch.Generator().manual_seed(n))
     fast, forward, one_thread = time_fast_path(strength, weight, args)
 
@@ -198,15 +248,22 @@ def print_table(rows: list[tuple], batch: int) -> None:
 
 
 def write(results: dict, args: argparse.Namespace, load_at_start: tuple) -> None:
+    if args.graphs_from:
+        strengths = (
+            f"sampled from {args.episodes} greedy episodes of each run's best.pt (key: the run)"
+        )
+    else:
+        strengths = "sigmoid(randn) symmetrised, like the graph builder's output"
+    default_name = "heat_kernel_trained.json" if args.graphs_from else "heat_kernel.json"
     path = write_result(
-        "heat_kernel.json",
+        args.output or default_name,
         {
             "heat_kernel_code_dirty": own_files_dirty(),
             "load_average_at_start": load_at_start,
             "settings": {
                 "batch": args.batch,
                 "dtype": "float32",
-                "strengths": "sigmoid(randn) symmetrised, like the graph builder's output",
+                "strengths": strengths,
                 "loss": "sum(H * w) with a fixed random w, backward to the strengths",
                 "repeats": args.repeats,
                 "warmup": args.warmup,
@@ -225,12 +282,25 @@ def write(results: dict, args: argparse.Namespace, load_at_start: tuple) -> None
 def main() -> None:
     args = parse_args()
     load_at_start = os.getloadavg()
+    if args.graphs_from:
+        cases = {
+            run.as_posix(): trained_graphs(run, args.batch, args.seed, args.episodes)
+            for run in args.graphs_from
+        }
+    else:
+        cases = {
+            f"n_agents={n}": sigmoid_graphs(args.batch, n, args.seed + n) for n in args.n_agents
+        }
     results = {}
     rows = []
-    for n in args.n_agents:
-        results[f"n_agents={n}"], row = measure(n, args)
+    for name, strength in cases.items():
+        results[name], row = measure(strength, args)
+        if args.graphs_from:
+            results[name]["n_agents"] = strength.shape[-1]
+            latest = results[name]["latest_p_hat_index_per_graph"] = latest_stable_index(strength)
+            print(f"{name}: latest p_hat index per graph {latest}")
         rows.append(row)
-        print(f"N={n}: done", file=sys.stderr)
+        print(f"{name}: done", file=sys.stderr)
     print_table(rows, args.batch)
     print(f"load average at the end: {os.getloadavg()}")
     if not args.no_write:
