@@ -11,8 +11,15 @@ fits ``ms = fixed + per_sample * batch`` (``update_cost_by_batch_N<n>.json``): t
 update that does not shrink with the batch, which decides what four updates of 512 (CDC's
 default schedule) cost against one of 1024.
 
+With ``--run RUN_DIR``, it profiles the update of a trained run instead: the whole recipe
+(policy, critic, targets, optimisers) and the replay buffer from the run's
+``checkpoints/last.pt``, at the run's own batch size. What an update costs late in
+training can differ from a fresh network's (the heat kernel's search depends on the learned
+graphs); the result is ``profile_update_<run folder>.json``.
+
     python benchmarks/profile_update.py --n-agents 4 10 [--precision bfloat16]
     python benchmarks/profile_update.py --n-agents 4 --batch-sizes 64 256 512 1024
+    python benchmarks/profile_update.py --run runs/cdc_formation_N10_s2
 """
 
 from __future__ import annotations
@@ -33,7 +40,10 @@ from common import write_result  # noqa: E402
 from torchrl_cdc.algorithms import CDCConfig, CDCRecipe, OffPolicySchedule  # noqa: E402
 from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
 from torchrl_cdc.envs import make_env  # noqa: E402
+from torchrl_cdc.training.buffer_io import restore_replay_buffer  # noqa: E402
+from torchrl_cdc.training.checkpoint import load_checkpoint  # noqa: E402
 from torchrl_cdc.training.config import PRECISIONS, update_autocast  # noqa: E402
+from torchrl_cdc.training.run_loader import LoadedRun, load_run, make_run_env  # noqa: E402
 
 
 def filled_recipe(n_agents: int, scenario: str, batch_size: int = 1024) -> CDCRecipe:
@@ -41,6 +51,25 @@ def filled_recipe(n_agents: int, scenario: str, batch_size: int = 1024) -> CDCRe
     env = make_env(scenario, n_agents, 100, seed=0)
     # By default the paper's batch of 1024, which issue 20's targets are on.
     recipe = CDCRecipe(env, CDCConfig(schedule=OffPolicySchedule(batch_size=batch_size)))
+    return fill(recipe, env)
+
+
+def trained_recipe(run_dir: Path) -> LoadedRun:
+    """The run as its ``last.pt`` left it, replay buffer included (refilled by its own policy's
+    rollouts if the run was saved without it)."""
+    torch.manual_seed(0)
+    env = make_run_env(run_dir, 100, seed=0)
+    loaded = load_run(run_dir, env, checkpoint="last.pt", with_recipe=True)
+    loaded.recipe.policy.train()
+    saved_buffer = load_checkpoint(loaded.checkpoint).get("replay_buffer")
+    if saved_buffer and saved_buffer["size"]:
+        restore_replay_buffer(loaded.recipe.replay_buffer, saved_buffer)
+    else:
+        fill(loaded.recipe, env)
+    return loaded
+
+
+def fill(recipe: CDCRecipe, env) -> CDCRecipe:
     rollout = env.rollout(21, recipe.collector_policy, break_when_any_done=False)
     recipe.replay_buffer.extend(broadcast_group_flags(rollout.select(*TRANSITION_KEYS).reshape(-1)))
     return recipe
@@ -54,7 +83,11 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=20)
     parser.add_argument("--precision", choices=PRECISIONS, default="float32")
     parser.add_argument("--batch-sizes", type=int, nargs="+", help="time these instead")
+    parser.add_argument("--run", type=Path, help="profile this trained run's update instead")
     args = parser.parse_args()
+    if args.run:
+        profile_trained(args.run, args.updates, args.top)
+        return
     if args.batch_sizes:
         for n_agents in args.n_agents:
             cost_by_batch(n_agents, args.scenario, args.batch_sizes, args.updates)
@@ -79,6 +112,30 @@ def main() -> None:
         print(f"N={n_agents}: {per_update_ms:.1f} ms per update; wrote {path}")
         for row in top[:10]:
             print(f"  {row['self_cpu_share']:6.1%}  {row['op']}")
+
+
+def profile_trained(run_dir: Path, updates: int, top: int) -> None:
+    try:
+        loaded = trained_recipe(run_dir)
+    except (ValueError, FileNotFoundError) as error:
+        raise SystemExit(f"{run_dir}: {error}") from error
+    per_update_ms, rows = profile_updates(loaded.recipe, updates, top)
+    path = write_result(
+        f"profile_update_{run_dir.name}.json",
+        {
+            "run": run_dir.as_posix(),
+            "scenario": loaded.train_config.scenario,
+            "n_agents": loaded.train_config.n_agents,
+            "frames_trained": loaded.checkpoint_frames,
+            "batch_size": loaded.recipe.schedule.batch_size,
+            "updates": updates,
+            "wall_ms_per_update": round(per_update_ms, 2),
+            "top_ops_by_self_cpu": rows,
+        },
+    )
+    print(f"{run_dir}: {per_update_ms:.1f} ms per update; wrote {path}")
+    for row in rows[:10]:
+        print(f"  {row['self_cpu_share']:6.1%}  {row['op']}")
 
 
 def cost_by_batch(n_agents: int, scenario: str, batch_sizes: list[int], updates: int) -> None:
