@@ -56,6 +56,7 @@ costs O(N^3) per graph. Double backward is not supported.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import torch
 from torch import Tensor
@@ -86,9 +87,11 @@ _SERIES_TERMS = 4
 # |H(p_k)_uv| at or below this counts as zero in the search (see the module docstring).
 _HEAT_FLOOR = 1e-12
 
-# Grid times examined by the first step of the p_hat search (then doubling). On the default
-# grid every entry of random and of trained graphs stabilises within it (at grid indices 4-20,
-# diagonal and off-diagonal alike), so one step decides them and the full grid is rarely built.
+# Grid times examined by the first step of the p_hat search. On the default grid every entry of
+# random and of trained N = 4 graphs stabilises within it (at grid indices 4-20, diagonal and
+# off-diagonal alike), so one step decides them and the full grid is rarely built. Trained
+# N = 10 graphs stabilise just beyond it (indices 22-33), so the next step is half as long,
+# and only the steps after it double (see _chunk_sizes).
 _FIRST_CHUNK = 24
 # On CPU, graphs are processed in blocks of about this many float64 work elements (1 MiB),
 # which keeps the element-wise work in cache (faster than whole-batch tensors at batch 1024, see
@@ -374,9 +377,11 @@ def _search_block(
     outer = evecs[:, rows, :] * evecs[:, cols, :]
     found = found.clone()
     num_ratios = times.shape[0] - 1
-    start, chunk = 0, first_chunk
-    # The grid is walked in chunks of growing size, restricted to graphs with undecided entries.
-    while start < num_ratios:
+    start = 0
+    # The grid is walked in chunks, restricted to graphs with undecided entries.
+    for chunk in _chunk_sizes(first_chunk):
+        if start >= num_ratios:
+            break
         active = (~found).any(1).nonzero().squeeze(1)
         if active.numel() == 0:
             break
@@ -397,7 +402,20 @@ def _search_block(
         value[active] = torch.where(new, chosen, value[active])
         found[active] = found[active] | hit
         start = stop
-        chunk *= 2
+
+
+def _chunk_sizes(first_chunk: int) -> Iterator[int]:
+    """``first, first // 2``, then doubling (``first, 2 first, ...`` for an even ``first``).
+
+    The entries the first chunk leaves undecided mostly lie just beyond it, so a short second
+    chunk settles them; the doubling after it keeps the number of steps logarithmic in the
+    grid's length.
+    """
+    yield first_chunk
+    size = max(1, first_chunk // 2)
+    while True:
+        yield size
+        size *= 2
 
 
 def _first_true(ok: Tensor) -> tuple[Tensor, Tensor]:
