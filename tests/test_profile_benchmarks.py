@@ -1,0 +1,30 @@
+"""benchmarks/profile_update.py --run and benchmarks/heat_kernel.py --graphs-from on a tiny run."""
+
+from __future__ import annotations
+
+import torch
+from scripts import load_script
+
+from torchrl_cdc.training import cli
+from torchrl_cdc.training.checkpoint import load_checkpoint
+
+
+def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
+    run = tmp_path / "run"
+    cli.main(["cdc"], "test", ["--preset", "tiny", "--out", str(run), "--eval-every", "1500"])
+    profiler = load_script("benchmarks/profile_update.py")
+    loaded = profiler.trained_recipe(run)
+    saved = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert len(loaded.recipe.replay_buffer) == saved["replay_buffer"]["size"] > 0
+    # Networks and their targets as saved, not a fresh initialisation.
+    torch.testing.assert_close(
+        loaded.recipe.state_dict()["loss_module"], saved["recipe"]["loss_module"]
+    )
+    ms, rows = profiler.profile_updates(loaded.recipe, updates=1, top=3)
+    assert ms > 0 and len(rows) == 3
+
+    bench = load_script("benchmarks/heat_kernel.py")
+    strength = bench.trained_graphs(run, batch=16, seed=0, episodes=1)
+    assert strength.shape == (16, 4, 4)
+    latest = bench.latest_stable_index(strength)
+    assert 0 <= latest["median"] <= latest["max"] < 300
