@@ -52,10 +52,8 @@ from torchrl_cdc.keys import AGENTS  # noqa: E402
 from torchrl_cdc.modules import stable_heat_kernel  # noqa: E402
 from torchrl_cdc.modules.heat_kernel import (  # noqa: E402
     DEFAULT_DELTA,
-    _components,
-    _normalized_laplacian,
     _prepare_strength,
-    _stable_search,
+    _stable_selection,
     default_times,
 )
 
@@ -85,8 +83,7 @@ def trained_graphs(run_dir: Path, batch: int, seed: int, episodes: int) -> torch
 def latest_stable_index(strength: torch.Tensor) -> dict[str, float]:
     """Quantiles over graphs of the largest grid index ``p_hat`` takes in the graph."""
     s = _prepare_strength(strength, None)
-    evals, evecs = torch.linalg.eigh(_normalized_laplacian(s))
-    index, _ = _stable_search(evals, evecs, default_times(), DEFAULT_DELTA, ~_components(s))
+    _, _, index, _ = _stable_selection(s, default_times(), DEFAULT_DELTA, None)
     latest = index.flatten(1).amax(1).double()
     levels = torch.tensor([0.5, 0.9, 0.99, 1.0], dtype=torch.float64)
     return dict(zip(("median", "p90", "p99", "max"), torch.quantile(latest, levels).tolist()))

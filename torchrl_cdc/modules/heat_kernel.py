@@ -454,6 +454,20 @@ def _zero_absent(heat: Tensor, mask: Tensor | None) -> Tensor:
     return heat * (present.unsqueeze(-1) * present.unsqueeze(-2))
 
 
+@torch.no_grad()
+def _stable_selection(
+    s: Tensor, grid: Tensor, delta: float, mask: Tensor | None
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``eigh(L)`` of the prepared strengths ``s`` and, per entry, the grid index of ``p_hat``
+    (-1 where none qualifies) with ``H(p_hat)_uv`` there."""
+    evals, evecs = torch.linalg.eigh(_normalized_laplacian(s.detach()))
+    separate = ~_components(s.detach())
+    if mask is not None:
+        separate = separate | ~(mask.unsqueeze(-1) & mask.unsqueeze(-2))
+    index, value = _stable_search(evals, evecs, grid, delta, separate)
+    return evals, evecs, index, value
+
+
 def stable_heat_kernel(
     strength: Tensor,
     times: Tensor | None = None,
@@ -484,14 +498,9 @@ def stable_heat_kernel(
         raise ValueError(f"delta must be positive, got {delta}")
     grid = _as_times(times, strength.device)
     s = _prepare_strength(strength, mask)
-    with torch.no_grad():
-        evals, evecs = torch.linalg.eigh(_normalized_laplacian(s.detach()))
-        separate = ~_components(s.detach())
-        if mask is not None:
-            separate = separate | ~(mask.unsqueeze(-1) & mask.unsqueeze(-2))
-        index, value = _stable_search(evals, evecs, grid, float(delta), separate)
-        selected = index >= 0
-        p_hat = grid[index.clamp_min(0)]
+    evals, evecs, index, value = _stable_selection(s, grid, float(delta), mask)
+    selected = index >= 0
+    p_hat = grid[index.clamp_min(0)]
     heat = _HeatAtTimes.apply(s, evals, evecs, p_hat, value)
     heat = torch.where(selected, heat, torch.zeros_like(heat))
     return _zero_absent(heat, mask).to(strength.dtype)
