@@ -40,8 +40,6 @@ from common import write_result  # noqa: E402
 from torchrl_cdc.algorithms import CDCConfig, CDCRecipe, OffPolicySchedule  # noqa: E402
 from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
 from torchrl_cdc.envs import make_env  # noqa: E402
-from torchrl_cdc.training.buffer_io import restore_replay_buffer  # noqa: E402
-from torchrl_cdc.training.checkpoint import load_checkpoint  # noqa: E402
 from torchrl_cdc.training.config import PRECISIONS, update_autocast  # noqa: E402
 from torchrl_cdc.training.run_loader import LoadedRun, load_run, make_run_env  # noqa: E402
 
@@ -59,12 +57,11 @@ def trained_recipe(run_dir: Path) -> LoadedRun:
     rollouts if the run was saved without it)."""
     torch.manual_seed(0)
     env = make_run_env(run_dir, 100, seed=0)
-    loaded = load_run(run_dir, env, checkpoint="last.pt", with_recipe=True)
+    loaded = load_run(
+        run_dir, env, checkpoint="last.pt", with_recipe=True, with_replay_buffer=True
+    )
     loaded.recipe.policy.train()
-    saved_buffer = load_checkpoint(loaded.checkpoint).get("replay_buffer")
-    if saved_buffer and saved_buffer["size"]:
-        restore_replay_buffer(loaded.recipe.replay_buffer, saved_buffer)
-    else:
+    if not len(loaded.recipe.replay_buffer):
         fill(loaded.recipe, env)
     return loaded
 

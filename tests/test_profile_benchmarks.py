@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from scripts import load_script
 
-from torchrl_cdc.training import cli
+from torchrl_cdc.training import cli, load_run, make_run_env
 from torchrl_cdc.training.checkpoint import load_checkpoint
 
 
@@ -20,6 +21,8 @@ def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
     torch.testing.assert_close(
         loaded.recipe.state_dict()["loss_module"], saved["recipe"]["loss_module"]
     )
+    with pytest.raises(ValueError, match="needs with_recipe=True"):
+        load_run(run, make_run_env(run, 1, seed=0), with_replay_buffer=True)
     ms, rows = profiler.profile_updates(loaded.recipe, updates=1, top=3)
     assert ms > 0 and len(rows) == 3
 

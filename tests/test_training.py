@@ -338,7 +338,6 @@ def test_one_loader_rebuilds_a_run_for_any_team_size_and_falls_back_to_last(tmp_
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the fallback of a CPU-only machine")
-@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
 def test_a_run_trained_on_cuda_evaluates_on_a_cpu_only_machine(tmp_path):
     from torchrl_cdc.training.evaluation import evaluate_run
 

@@ -22,6 +22,7 @@ from torchrl.envs import EnvBase
 from torchrl_cdc.algorithms import ALGORITHMS
 from torchrl_cdc.algorithms.base import Recipe
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.training.buffer_io import restore_replay_buffer
 from torchrl_cdc.training.checkpoint import load_checkpoint
 from torchrl_cdc.training.config import TrainConfig, usable_device
 
@@ -103,6 +104,7 @@ def load_run(
     checkpoint: str = "best.pt",
     device: str | None = None,
     with_recipe: bool = False,
+    with_replay_buffer: bool = False,
 ) -> LoadedRun:
     """Rebuild the greedy policy of ``run_dir`` for ``env`` (any team size) and load its weights.
 
@@ -115,7 +117,12 @@ def load_run(
     ``with_recipe=True`` also restores the whole recipe (critic, targets, optimisers) from the
     checkpoint and returns it as ``LoadedRun.recipe``, for analyses that query the critic; it
     needs a training checkpoint (not a shipped policy-only one) and the run's own team size.
+    ``with_replay_buffer=True`` (with ``with_recipe``) also refills the recipe's replay buffer
+    with the transitions the checkpoint saved, if it saved any (``last.pt`` of an off-policy
+    run does); the buffer stays empty otherwise.
     """
+    if with_replay_buffer and not with_recipe:
+        raise ValueError("with_replay_buffer=True needs with_recipe=True: the buffer is the recipe's")
     run_dir = Path(run_dir)
     algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
     # The env's device, unless told otherwise: the policy acts in it, and the fallback of
@@ -141,6 +148,8 @@ def load_run(
                 f"{path} holds the policy only; the critic needs a training checkpoint"
             )
         recipe.load_state_dict(state["recipe"])
+        if with_replay_buffer and state.get("replay_buffer"):
+            restore_replay_buffer(recipe.replay_buffer, state["replay_buffer"])
     recipe.policy.load_state_dict(state["policy"])
     recipe.policy.eval()
     return LoadedRun(
