@@ -122,7 +122,9 @@ def load_run(
     run does); the buffer stays empty otherwise.
     """
     if with_replay_buffer and not with_recipe:
-        raise ValueError("with_replay_buffer=True needs with_recipe=True: the buffer is the recipe's")
+        raise ValueError(
+            "with_replay_buffer=True needs with_recipe=True: the buffer is the recipe's"
+        )
     run_dir = Path(run_dir)
     algorithm, train_config, algo_config, _ = load_run_configs(run_dir)
     # The env's device, unless told otherwise: the policy acts in it, and the fallback of
