@@ -57,9 +57,7 @@ def trained_recipe(run_dir: Path) -> LoadedRun:
     rollouts if the run was saved without it)."""
     torch.manual_seed(0)
     env = make_run_env(run_dir, 100, seed=0)
-    loaded = load_run(
-        run_dir, env, checkpoint="last.pt", with_recipe=True, with_replay_buffer=True
-    )
+    loaded = load_run(run_dir, env, checkpoint="last.pt", with_recipe=True, with_replay_buffer=True)
     loaded.recipe.policy.train()
     if not len(loaded.recipe.replay_buffer):
         fill(loaded.recipe, env)
