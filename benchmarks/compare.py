@@ -213,7 +213,6 @@ VARIANTS.update(
     }
 )
 BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
-SCALABLE_SIZE = {"navigation": 10, "formation": 10, "line": 10, "pack": 8}
 
 
 def default_frames(scenario: str, n_agents: int) -> int:

@@ -5,6 +5,8 @@ the policy's weights (and the frame they were saved at), so the package carries 
 kilobytes instead of a checkpoint with critic, optimisers and replay buffer.
 
     python benchmarks/export_pretrained.py runs/compare/cdc_formation_N4_s0 formation_N4
+
+An existing ``<name>`` (a shipped policy) is replaced only with ``--force``.
 """
 
 from __future__ import annotations
@@ -22,9 +24,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from relative_paths import relative  # noqa: E402
 
 
-def export(run_dir: Path, name: str) -> Path:
-    report = json.loads((run_dir / "eval.json").read_text())  # a finished run only
+def export(run_dir: Path, name: str, force: bool = False) -> Path:
+    if not (run_dir / "eval.json").is_file():
+        raise FileNotFoundError(f"{run_dir} has no eval.json: only a finished run can be shipped")
+    report = json.loads((run_dir / "eval.json").read_text())
     folder = PRETRAINED_DIR / name
+    if folder.exists() and not force:
+        raise FileExistsError(f"{folder} exists (a shipped policy); --force replaces it")
     # The weights first: a policy with non-finite weights leaves no half-written folder.
     save_policy(run_dir / "checkpoints" / "best.pt", folder / "checkpoints" / "best.pt")
     # Machine paths (the run's --out) are not shipped.
@@ -37,8 +43,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("name")
+    parser.add_argument("--force", action="store_true", help="replace an existing <name>")
     args = parser.parse_args()
-    folder = export(args.run_dir, args.name)
+    try:
+        folder = export(args.run_dir, args.name, force=args.force)
+    except (FileExistsError, FileNotFoundError) as error:
+        parser.error(str(error))
     print(f"wrote {folder}")
 
 

@@ -6,12 +6,11 @@ Prints the paper's metrics as JSON; ``--n-agents`` runs the trained policy with 
 """
 
 import argparse
+import importlib.util
 import json
 import sys
 from pathlib import Path
 
-from torchrl_cdc.analysis import rollout_run
-from torchrl_cdc.analysis.plots import save_gif
 from torchrl_cdc.pretrained import available, pretrained_run_dir
 from torchrl_cdc.training.cli import output_file
 from torchrl_cdc.training.evaluation import evaluate_run
@@ -40,6 +39,8 @@ def main(argv: list[str] | None = None) -> dict:
         return {}
     if (args.run_dir is None) == (args.pretrained is None):
         parser.error("give a run directory or --pretrained NAME (not both)")
+    if args.gif and importlib.util.find_spec("matplotlib") is None:
+        parser.error("--gif needs matplotlib: pip install 'torchrl-cdc[plot]'")
     try:
         run_dir = args.run_dir or pretrained_run_dir(args.pretrained)
         result = evaluate_run(
@@ -56,20 +57,27 @@ def main(argv: list[str] | None = None) -> dict:
     print(text)
     summary = ", ".join(f"{k} {v['mean']:.3f}" for k, v in result["metrics"].items())
     print(f"{args.pretrained or run_dir}: {result['episodes']} greedy episodes: {summary}")
-    if args.gif:
-        args.gif.parent.mkdir(parents=True, exist_ok=True)
-        rollout, _ = rollout_run(
-            run_dir,
-            episodes=1,
-            n_agents=args.n_agents,
-            checkpoint=args.checkpoint,
-            seed=args.seed,
-            device=args.device,
-        )
-        print(f"one episode drawn in {save_gif(rollout, 0, args.gif)}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text)
+    if args.gif:
+        # The analysis layer draws with matplotlib (the ``plot`` extra); evaluation does not.
+        from torchrl_cdc.analysis import rollout_run
+        from torchrl_cdc.analysis.plots import save_gif
+
+        try:
+            rollout, _ = rollout_run(
+                run_dir,
+                episodes=1,
+                n_agents=args.n_agents,
+                checkpoint=args.checkpoint,
+                seed=args.seed,
+                device=args.device,
+            )
+        except ValueError as error:
+            parser.error(f"--gif: {error} (the evaluation above is complete)")
+        args.gif.parent.mkdir(parents=True, exist_ok=True)
+        print(f"one episode drawn in {save_gif(rollout, 0, args.gif)}")
     return result
 
 

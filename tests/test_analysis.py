@@ -149,6 +149,13 @@ def test_analyse_communication_outputs(runs, tmp_path):
     assert torch.tensor(graph["eigenvector_centrality_per_episode"]).shape == (3, 4)
     assert graph["episode_lengths"] == [8, 8, 8]
 
+    # Drawn again with fewer frames: only this drawing's frames remain.
+    from torchrl_cdc.analysis.plots import frame_steps
+
+    script.main([*argv[:-1], "2", "--out", str(out)])
+    expected = [f"frame_{step + 1:03d}.png" for step in frame_steps(8, 2)]
+    assert sorted(p.name for p in (out / "frames").glob("frame_*.png")) == expected
+
 
 def test_analyse_communication_refuses_bad_settings_before_writing(runs, tmp_path, capsys):
     script = load_script("examples/analyse_communication.py")

@@ -276,6 +276,15 @@ def test_a_new_run_refuses_a_folder_holding_any_part_of_a_run(finished_run, tmp_
     assert _contents(out) == before
 
 
+@pytest.mark.parametrize("out", ["a_file", "a_file/run"])
+def test_a_new_run_refuses_an_out_that_is_or_lies_under_a_file(tmp_path, capsys, out):
+    (tmp_path / "a_file").write_text("mine")
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", tiny(tmp_path / out))
+    assert "a_file is a file, not a folder" in capsys.readouterr().err
+    assert (tmp_path / "a_file").read_text() == "mine"
+
+
 @pytest.mark.parametrize(
     "bad", [["--scenario", "nosuch"], ["--scenario-kwarg", "bogus=1"], ["--batch-size", "0"]]
 )
@@ -283,6 +292,17 @@ def test_a_run_that_fails_to_start_leaves_no_folder(tmp_path, bad):
     with pytest.raises(SystemExit):
         cli.main(["cdc"], "test", [*tiny(tmp_path / "run"), *bad])
     assert not (tmp_path / "run").exists()
+
+
+def test_a_baseline_refuses_another_algorithms_flags(tmp_path, capsys):
+    baselines = ["maddpg", "ippo", "ippo_heat_kernel"]
+    argv = [*tiny(tmp_path / "run"), "--algorithm", "ippo", "--batch-size", "64"]
+    with pytest.raises(SystemExit):
+        cli.main(baselines, "test", argv)
+    assert "--batch-size: not a setting of ippo" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+    maddpg_flags = ["--algorithm", "maddpg", "--batch-size", "64"]
+    assert cli.configs_from_flags(baselines, maddpg_flags)[2].schedule.batch_size == 64
 
 
 @pytest.mark.parametrize(

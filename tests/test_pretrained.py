@@ -26,6 +26,9 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
     exporter = load_script("benchmarks/export_pretrained.py")
     monkeypatch.setattr(exporter, "PRETRAINED_DIR", shipped)
     folder = exporter.export(run, "tiny_formation")
+    with pytest.raises(FileExistsError, match="--force replaces it"):
+        exporter.export(run, "tiny_formation")
+    assert exporter.export(run, "tiny_formation", force=True) == folder
     assert pretrained.available() == ["tiny_formation"]
     state = load_checkpoint(folder / "checkpoints" / "best.pt")
     assert set(state) == {"policy", "frames_done"}
@@ -60,6 +63,16 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
         with pytest.raises(SystemExit):
             evaluate.main(["--pretrained", "tiny_formation", flag, str(bad)])
         assert says in capsys.readouterr().err
+    # Evaluation needs no matplotlib; a GIF does, and is refused up front without it.
+    real_find_spec = evaluate.importlib.util.find_spec
+    monkeypatch.setattr(
+        evaluate.importlib.util,
+        "find_spec",
+        lambda name, *args: None if name == "matplotlib" else real_find_spec(name, *args),
+    )
+    with pytest.raises(SystemExit):
+        evaluate.main(["--pretrained", "tiny_formation", "--gif", str(gif)])
+    assert "--gif needs matplotlib" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("name", pretrained.available())

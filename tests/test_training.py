@@ -43,6 +43,17 @@ def test_tiny_run_writes_every_output(tmp_path, scenario):
     config = json.loads((out / "config.json").read_text())
     assert config["train"]["scenario"] == scenario and config["algorithm_config"]["delta"] == 0.05
     assert config["code_version"]["commit"]
+    # Another team size: the shared policy runs, unless the observation size depends on N.
+    from torchrl_cdc.training import load_run, make_run_env
+
+    env = make_run_env(out, 2, seed=0, n_agents=5)
+    observation = ("agents", "observation")
+    trained_dim = make_run_env(out, 2, seed=0).observation_spec[observation].shape[-1]
+    if env.observation_spec[observation].shape[-1] == trained_dim:
+        assert env.rollout(2, load_run(out, env).policy)["agents", "action"].shape[-2] == 5
+    else:
+        with pytest.raises(ValueError, match="do not transfer"):
+            load_run(out, env)
 
 
 def test_bfloat16_updates_train_float32_parameters(tmp_path, monkeypatch):
@@ -310,6 +321,18 @@ def test_a_run_saved_before_new_architecture_fields_loads_with_its_own(tmp_path)
     assert algo_config.strength_hidden_sizes == (64, 64)
     assert algo_config.critic_encoder is False
     assert algo_config.critic_head_sizes == (64,)
+
+
+def test_help_shows_the_recipe_defaults_of_nested_configs():
+    from torchrl_cdc.algorithms import OffPolicySchedule
+    from torchrl_cdc.algorithms.cdc import CDC_SCHEDULE
+
+    help_text = " ".join(cli.build_parser(["cdc"], "test").format_help().split())
+    assert f"--batch-size BATCH_SIZE default: {CDC_SCHEDULE.batch_size}" in help_text
+    assert f"--frames-per-update FRAMES_PER_UPDATE default: {CDC_SCHEDULE.frames_per_update}" in (
+        help_text
+    )
+    assert CDC_SCHEDULE.batch_size != OffPolicySchedule().batch_size
 
 
 def test_strength_hidden_sizes_none_means_one_linear_layer(tmp_path):

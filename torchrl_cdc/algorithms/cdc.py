@@ -94,9 +94,10 @@ class CDCRecipe(DeterministicActorCriticRecipe):
     """CDC for the ``"agents"`` group of a VMAS or PettingZoo env."""
 
     name = "cdc"
-    # One update after every 100 new frames (100 envs x 1 step), not 10 after every 1,000: the
-    # same number of updates, each on a buffer one collection step fresher. On Formation N = 4
-    # (2.5M frames) it lifted the seed that failed with 10 per 1,000 from success 0 to 0.85.
+    # Learn after every 100 new frames (100 envs x 1 step; CDC_SCHEDULE then makes four
+    # updates), not after every 1,000: each update sees a buffer one collection step fresher.
+    # On Formation N = 4 (2.5M frames, one update per 100 frames against 10 per 1,000) it
+    # lifted the seed that failed with 10 per 1,000 from success 0 to 0.85.
     train_defaults = {"steps_per_batch": 1}
 
     def __init__(self, env: EnvBase, config: CDCConfig, device: torch.device | str = "cpu") -> None:

@@ -126,7 +126,11 @@ def _write_frames(
     """Fig. 5: the graph on the arena at a few steps, as PNG frames, a strip and a GIF."""
     steps = frame_steps(int(rollout.lengths[episode]), n_frames)
     written: dict[str, Any] = {}
-    written["frames"] = [str(p) for p in save_frames(rollout, episode, out_dir / "frames", steps)]
+    frames = save_frames(rollout, episode, out_dir / "frames", steps)
+    # Frames an earlier analysis drew at other steps would pass for this episode's.
+    for stale in set((out_dir / "frames").glob("frame_*.png")) - set(frames):
+        stale.unlink()
+    written["frames"] = [str(p) for p in frames]
     written["frames_strip"] = str(
         save_frame_strip(rollout, episode, out_dir / "frames_strip.png", steps)
     )

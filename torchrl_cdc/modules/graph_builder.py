@@ -14,7 +14,7 @@ README's "beyond the paper" list).
 
 Symmetry is exact: ``phi_c`` pools both orderings of the pair at its first hidden layer (see
 :class:`PairwiseGraph`). Self-loops are left out of ``S`` by default (its diagonal is zero), while
-the self message ``c_uu = phi_c(o_u, o_u)`` is still produced, because Eq. 7's sum runs over all
+the self message ``c_uu = phi_c(o_u, o_u)`` is still produced, because Eq. 6's sum runs over all
 ``v``.
 
 ``directed=True`` is a variant outside the paper: ``c_uv = phi_c(o_u, o_v)`` with ``u`` the

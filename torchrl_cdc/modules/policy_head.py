@@ -105,8 +105,8 @@ class PolicyHead(TensorDictModule):
     Args:
         message_dim: size of ``m_u``.
         action_spec: the per-agent action spec (``env.full_action_spec["agents", "action"]``); a
-            ``Bounded`` spec gives continuous actions, a ``OneHot`` (or ``Categorical``) spec
-            gives discrete ones. ``Categorical`` specs are not supported: build the env with
+            ``Bounded`` spec gives continuous actions, a ``OneHot`` spec gives discrete
+            ones. ``Categorical`` specs are not supported: build the env with
             one-hot actions (``categorical_actions=False`` in VMAS) so the critic sees vectors.
         logits_key, preactivation_key: where discrete heads write their logits and continuous
             heads the pre-``tanh`` output.

@@ -9,9 +9,10 @@ contents and the overwrite order. The sampler is uniform, so it has no state to 
 
 Only the filled part is saved, copied out of the preallocated storage (a view of it would
 serialise the whole capacity). A transition of ``N`` agents with observation size ``O`` and
-action size ``A`` costs ``4 N (2 O + A + 1) + 2 N + 10`` bytes: 268 for Formation with
-``N = 4``, ``O = 6``, ``A = 2``, so 24k frames take 6.4 MB and a full buffer of 10^6 frames
-268 MB.
+action size ``A`` costs ``4 N (2 O + A + 1) + 2 N + 2`` bytes (float32 observation, next
+observation, action and reward; bool done and terminated, per agent and for the team): 250
+for Formation with ``N = 4``, ``O = 6``, ``A = 2``, so 24k frames take 6.0 MB and a full
+buffer of 10^6 frames 250 MB.
 """
 
 from __future__ import annotations

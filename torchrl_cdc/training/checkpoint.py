@@ -7,6 +7,7 @@ stored as tensors and lists so that the safe loader accepts them.
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import random
@@ -69,6 +70,15 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def save_json(path: str | os.PathLike, data: Any) -> None:
+    """Write ``data`` as indented JSON atomically: a run's ``config.json`` is the one record of
+    how to resume and evaluate it, so a kill mid-write must leave the previous version."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str))
     os.replace(tmp, path)
 
 

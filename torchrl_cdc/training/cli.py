@@ -76,18 +76,25 @@ def _field_type(cls: type, field: dataclasses.Field) -> Any:
     return typing.get_type_hints(cls)[field.name]
 
 
-def _add_dataclass_flags(parser: argparse.ArgumentParser, cls: type, group_title: str) -> None:
+def _add_dataclass_flags(
+    parser: argparse.ArgumentParser, cls: type, group_title: str, defaults: Any | None = None
+) -> None:
+    """One flag per field of ``cls``; ``defaults`` (an instance) gives the values ``--help``
+    shows, so a nested config shows its parent's default (CDC's schedule, not the class's)."""
     group = parser.add_argument_group(group_title)
     for field in dataclasses.fields(cls):
         if field.name in _SKIPPED or parser_has(parser, field.name):
             continue
         hint = _field_type(cls, field)
+        if defaults is not None:
+            default = getattr(defaults, field.name)
+        elif field.default is not dataclasses.MISSING:
+            default = field.default
+        else:
+            default = field.default_factory()
         if dataclasses.is_dataclass(hint):
-            _add_dataclass_flags(parser, hint, f"{group_title}: {field.name}")
+            _add_dataclass_flags(parser, hint, f"{group_title}: {field.name}", default)
             continue
-        default = (
-            field.default if field.default is not dataclasses.MISSING else field.default_factory()
-        )
         kwargs: dict[str, Any] = {
             "dest": field.name,
             "default": None,
@@ -165,6 +172,16 @@ def build_parser(algorithms: list[str], description: str) -> argparse.ArgumentPa
     return parser
 
 
+def _field_names(*classes: type) -> set[str]:
+    """The flag names of these configs, nested ones included."""
+    names = set()
+    for cls in classes:
+        for field in dataclasses.fields(cls):
+            hint = _field_type(cls, field)
+            names |= _field_names(hint) if dataclasses.is_dataclass(hint) else {field.name}
+    return names
+
+
 def _apply(cls: type, values: dict[str, Any], base: Any | None = None) -> Any:
     kwargs = {}
     for field in dataclasses.fields(cls):
@@ -185,7 +202,7 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
     command = shlex.join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
     try:
         trainer = _trainer(args, algorithms, command)
-    except (ValueError, FileExistsError, FileNotFoundError) as error:
+    except (ValueError, FileExistsError, FileNotFoundError, NotADirectoryError) as error:
         parser.error(str(error))
     try:
         report = trainer.train()
@@ -237,6 +254,13 @@ def configs_from_flags(algorithms: list[str], argv: list[str]) -> tuple[str, Tra
 def _configs(args: argparse.Namespace, algorithms: list[str]) -> tuple[str, TrainConfig, Any]:
     algorithm = getattr(args, "algorithm", None) or algorithms[0]
     spec = ALGORITHMS[algorithm]
+    # A flag of another algorithm's settings would be dropped without a trace in config.json.
+    foreign = _field_names(*(ALGORITHMS[name].config_cls for name in algorithms)) - _field_names(
+        TrainConfig, spec.config_cls
+    )
+    given = sorted(_flag(name) for name in foreign if getattr(args, name, None) is not None)
+    if given:
+        raise ValueError(f"{', '.join(given)}: not a setting of {algorithm}")
     values = dict(PRESETS.get(args.preset, {}) if args.preset else {})
     values.update({k: v for k, v in vars(args).items() if v is not None})
     if args.actions is not None:

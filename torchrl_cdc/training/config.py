@@ -47,10 +47,11 @@ class TrainConfig:
     """What to train on, for how long, and where to write it.
 
     ``num_envs * steps_per_batch`` frames are collected between learning phases; an off-policy
-    recipe makes one update per 100 of them. ``steps_per_batch=None`` (the default) takes the
-    recipe's ``train_defaults``, from Python as from the command line: CDC collects 100 x 1 (one
-    update after every 100 frames), IPPO 100 x 60, and a recipe without one
-    ``DEFAULT_STEPS_PER_BATCH`` (MADDPG: 10 updates after every 1,000 frames).
+    recipe then makes one update per ``schedule.frames_per_update`` of them.
+    ``steps_per_batch=None`` (the default) takes the recipe's ``train_defaults``, from Python as
+    from the command line: CDC collects 100 x 1 (four updates of 512 after every 100 frames,
+    ``CDC_SCHEDULE``), IPPO 100 x 60, and a recipe without one ``DEFAULT_STEPS_PER_BATCH``
+    (MADDPG: 10 updates after every 1,000 frames).
     """
 
     scenario: str = "formation"

@@ -152,7 +152,16 @@ def load_run(
         recipe.load_state_dict(state["recipe"])
         if with_replay_buffer and state.get("replay_buffer"):
             restore_replay_buffer(recipe.replay_buffer, state["replay_buffer"])
-    recipe.policy.load_state_dict(state["policy"])
+    try:
+        recipe.policy.load_state_dict(state["policy"])
+    except RuntimeError as error:
+        if n_agents == train_config.n_agents:
+            raise
+        raise ValueError(
+            f"{run_dir}'s policy (trained with {train_config.n_agents} agents) does not fit "
+            f"{n_agents} agents on {train_config.scenario}: the task's observation size changes "
+            f"with the team size, so its policies do not transfer ({error})"
+        ) from None
     recipe.policy.eval()
     return LoadedRun(
         policy=recipe.policy,

@@ -54,6 +54,7 @@ from torchrl_cdc.training.checkpoint import (
     load_checkpoint,
     rng_state,
     save_checkpoint,
+    save_json,
     set_rng_state,
 )
 from torchrl_cdc.training.config import TrainConfig, update_autocast, usable_device
@@ -173,6 +174,9 @@ class Trainer:
     def _check_out_dir(self, resume: bool) -> bool:
         """Refuse to write over anything a run left in ``out_dir``; return whether there is a
         checkpoint to resume from."""
+        blocking = next((p for p in (self.out_dir, *self.out_dir.parents) if p.exists()), None)
+        if blocking is not None and not blocking.is_dir():
+            raise NotADirectoryError(f"--out {self.out_dir}: {blocking} is a file, not a folder")
         if not resume:
             found = [name for name in _RUN_FILES if (self.out_dir / name).exists()]
             if found:
@@ -214,8 +218,7 @@ class Trainer:
         }
 
     def _write_config(self) -> None:
-        with (self.out_dir / "config.json").open("w") as handle:
-            json.dump(self._full_config(), handle, indent=2, default=str)
+        save_json(self.out_dir / "config.json", self._full_config())
 
     def _make_collector(self, total_frames: int) -> Collector | MultiSyncCollector:
         policy = self.recipe.collector_policy
@@ -432,7 +435,7 @@ class Trainer:
             saved["train"][name] = new
             changed = True
         if changed:
-            config_path.write_text(json.dumps(saved, indent=2, default=str))
+            save_json(config_path, saved)
 
     # ---------------------------------------------------------------- finish
     def _finish(self) -> dict[str, Any]:
@@ -465,8 +468,7 @@ class Trainer:
             "code_version": self.code_version,
             "command": self.command,
         }
-        with (self.out_dir / "eval.json").open("w") as handle:
-            json.dump(report, handle, indent=2)
+        save_json(self.out_dir / "eval.json", report)
         if (self.out_dir / "curves.csv").exists():
             plot_learning_curve(
                 self.out_dir / "curves.csv",
