@@ -11,6 +11,8 @@ import json
 import os
 import pickle
 import random
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -65,21 +67,27 @@ def set_rng_state(state: dict[str, Any]) -> None:
     )
 
 
-def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
-    """Write atomically, so a run killed mid-save keeps its previous checkpoint."""
+@contextmanager
+def replaced_atomically(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary file beside ``path`` to write; it replaces ``path`` only once written, so a
+    process killed mid-write leaves the previous version."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, tmp)
+    yield tmp
     os.replace(tmp, path)
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
+    """Write atomically, so a run killed mid-save keeps its previous checkpoint."""
+    with replaced_atomically(path) as tmp:
+        torch.save(payload, tmp)
 
 
 def save_json(path: str | os.PathLike, data: Any) -> None:
     """Write ``data`` as indented JSON atomically: a run's ``config.json`` is the one record of
-    how to resume and evaluate it, so a kill mid-write must leave the previous version."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    how to resume and evaluate it."""
+    with replaced_atomically(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, default=str))
 
 
 def save_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:

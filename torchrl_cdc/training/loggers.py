@@ -17,6 +17,8 @@ from typing import Any
 
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
+from torchrl_cdc.training.checkpoint import replaced_atomically
+
 
 def make_logger(
     kind: str,
@@ -83,18 +85,15 @@ def truncate_logs(out_dir: Path, frames: int) -> None:
         lines = scalars.read_text().splitlines(keepends=True)
         kept = [line for line in lines if int(line.split(",", 1)[0]) <= frames]
         if len(kept) != len(lines):
-            tmp = scalars.with_suffix(".csv.tmp")
-            tmp.write_text("".join(kept))
-            os.replace(tmp, scalars)
+            with replaced_atomically(scalars) as tmp:
+                tmp.write_text("".join(kept))
 
 
 def _atomic_write_rows(path: Path, fieldnames: list[str], rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as handle:
+    with replaced_atomically(path) as tmp, tmp.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames)
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(tmp, path)
 
 
 class CurveWriter:
