@@ -2,7 +2,8 @@
 
 Prints the paper's metrics as JSON; ``--n-agents`` runs the trained policy with another team size.
 ``--pretrained NAME`` evaluates a policy shipped with the package instead of a run directory
-(``--pretrained list`` names them), and ``--gif PATH`` draws one greedy episode.
+(``--pretrained list`` names them), and ``--gif PATH`` draws one greedy episode (with the
+communication graph for CDC and its ablations, the agents alone for MADDPG and IPPO).
 """
 
 import argparse
@@ -73,6 +74,7 @@ def main(argv: list[str] | None = None) -> dict:
                 checkpoint=args.checkpoint,
                 seed=args.seed,
                 device=args.device,
+                graph=None,
             )
         except ValueError as error:
             parser.error(f"--gif: {error} (the evaluation above is complete)")

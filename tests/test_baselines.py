@@ -202,3 +202,27 @@ def test_ippo_normalize_advantage_flag(tmp_path):
     )
     config = json.loads((out / "config.json").read_text())["algorithm_config"]
     assert config["normalize_advantage"] is True
+
+
+def test_baseline_episode_draws_without_a_graph(tmp_path):
+    """A baseline has no communication graph: analysis refuses it, ``--gif`` draws the agents."""
+    pytest.importorskip("matplotlib")
+    from PIL import Image
+    from scripts import load_script
+
+    from torchrl_cdc.analysis import rollout_run
+
+    out = tmp_path / "maddpg"
+    cli.main(
+        ["maddpg", "ippo"], "test", ["--algorithm", "maddpg", "--preset", "tiny", "--out", str(out)]
+    )
+    with pytest.raises(ValueError, match="MessageWeighting"):
+        rollout_run(out, episodes=1, max_steps=2)
+    rollout, _ = rollout_run(out, episodes=2, max_steps=4, graph=None)
+    assert rollout.heat_kernel is None and rollout.positions.shape == (2, 5, 4, 2)
+    with pytest.raises(ValueError, match="without the communication graph"):
+        rollout.mean_heat_kernel(0)
+    gif = tmp_path / "episode.gif"
+    load_script("examples/evaluate.py").main([str(out), "--episodes", "2", "--gif", str(gif)])
+    with Image.open(gif) as image:
+        assert image.n_frames == 50

@@ -102,7 +102,7 @@ def draw_arena(
     ax: Axes,
     positions: Tensor | np.ndarray,
     landmarks: Tensor | np.ndarray,
-    weights: Tensor | np.ndarray,
+    weights: Tensor | np.ndarray | None,
     *,
     leaders: Sequence[int] = (),
     trail: Tensor | np.ndarray | None = None,
@@ -116,22 +116,25 @@ def draw_arena(
         positions: agent positions (N, 2) where ``weights`` was computed.
         landmarks: landmark positions (L, 2).
         weights: ``H^t`` (N, N); line widths are ``H^t_uv / weight_scale`` times
-            :data:`MAX_EDGE_WIDTH`.
+            :data:`MAX_EDGE_WIDTH`. None draws the arena without a graph.
         leaders: agent indices drawn in red.
         trail: past positions (t, N, 2), drawn as faded trajectories.
         weight_scale: the weight drawn at full width (default: this graph's largest ``H_uv``);
             pass the episode's maximum so widths compare across frames.
         limits: ``(xmin, xmax, ymin, ymax)``.
     """
-    points, marks, heat = _numpy(positions), _numpy(landmarks), _numpy(weights)
+    points, marks = _numpy(positions), _numpy(landmarks)
     n_agents = points.shape[0]
     colours = _node_colours(n_agents, leaders)
-    scale = max_off_diagonal(heat) if weight_scale is None else weight_scale
     if trail is not None:
         path = _numpy(trail)
         for i in range(n_agents):
             ax.plot(path[:, i, 0], path[:, i, 1], color=colours[i], alpha=0.25, linewidth=1.0)
-    segments, widths = _edge_segments(points, heat, scale)
+    segments: list[np.ndarray] = []
+    if weights is not None:
+        heat = _numpy(weights)
+        scale = max_off_diagonal(heat) if weight_scale is None else weight_scale
+        segments, widths = _edge_segments(points, heat, scale)
     if segments:
         ax.add_collection(
             LineCollection(segments, linewidths=widths, colors=EDGE_COLOUR, alpha=0.7, zorder=1)
@@ -150,12 +153,13 @@ def draw_arena(
         ax.set_title(title, fontsize=9)
 
 
-def _legend(ax: Axes, leaders: Sequence[int]) -> None:
+def _legend(ax: Axes, leaders: Sequence[int], graph: bool = True) -> None:
     handles = [
         Line2D([], [], marker="o", linestyle="", color=AGENT_COLOUR, label="agent"),
         Line2D([], [], marker="o", linestyle="", color=LANDMARK_COLOUR, label="landmark"),
-        Line2D([], [], color=EDGE_COLOUR, linewidth=3, label="H_uv"),
     ]
+    if graph:
+        handles.append(Line2D([], [], color=EDGE_COLOUR, linewidth=3, label="H_uv"))
     if leaders:
         handles.insert(
             1, Line2D([], [], marker="o", linestyle="", color=LEADER_COLOUR, label="leader")
@@ -176,11 +180,12 @@ def frame_steps(length: int, count: int | None) -> list[int]:
 def _draw_step(
     ax: Axes, rollout: CommunicationRollout, episode: int, step: int, scale: float
 ) -> None:
+    heat = rollout.heat_kernel
     draw_arena(
         ax,
         rollout.positions[episode, step],
         rollout.landmarks[episode, step],
-        rollout.heat_kernel[episode, step],
+        None if heat is None else heat[episode, step],
         leaders=rollout.leaders,
         trail=rollout.positions[episode, : step + 1],
         weight_scale=scale,
@@ -238,8 +243,10 @@ def save_gif(
     fps: int = 5,
     dpi: int = 80,
 ) -> Path:
-    """An animated GIF of the episode's communication graph, one frame per step."""
-    scale = max_off_diagonal(rollout.episode_heat_kernel(episode))
+    """An animated GIF of the episode's communication graph, one frame per step (the agents
+    alone for a rollout recorded without the graph)."""
+    graph = rollout.heat_kernel is not None
+    scale = max_off_diagonal(rollout.episode_heat_kernel(episode)) if graph else 0.0
     figure = _new_figure(4.0, 4.0)
     ax = figure.add_subplot()
     writer = PillowWriter(fps=fps)
@@ -247,7 +254,7 @@ def save_gif(
         for step in range(int(rollout.lengths[episode])):
             ax.clear()
             _draw_step(ax, rollout, episode, step, scale)
-            _legend(ax, rollout.leaders)
+            _legend(ax, rollout.leaders, graph)
             writer.grab_frame()
     return Path(path)
 

@@ -15,7 +15,7 @@ step's action; ``positions[:, t]`` holds those positions, and ``positions[:, T]`
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ __all__ = [
     "CommunicationRollout",
     "LoadedRun",
     "capture_message_weights",
+    "communicates",
     "load_run",
     "record_rollout",
     "rollout_run",
@@ -54,7 +55,8 @@ class CommunicationRollout:
 
     Attributes:
         scenario: task name (``"formation"``, ``"pack"``, ...).
-        heat_kernel: ``H^t`` (E, T, N, N), the message weights of Eq. 6 at each step.
+        heat_kernel: ``H^t`` (E, T, N, N), the message weights of Eq. 6 at each step; None for
+            a rollout recorded without the graph (a policy that does not communicate).
         positions: agent positions (E, T + 1, N, 2); index ``t < T`` is where ``H^t`` was built.
         landmarks: landmark positions (E, T + 1, L, 2), same indexing.
         lengths: (E,) number of steps of each episode (``T`` unless it terminated early).
@@ -65,7 +67,7 @@ class CommunicationRollout:
     """
 
     scenario: str
-    heat_kernel: Tensor
+    heat_kernel: Tensor | None
     positions: Tensor
     landmarks: Tensor
     lengths: Tensor
@@ -75,14 +77,16 @@ class CommunicationRollout:
 
     @property
     def n_episodes(self) -> int:
-        return self.heat_kernel.shape[0]
+        return self.positions.shape[0]
 
     @property
     def n_agents(self) -> int:
-        return self.heat_kernel.shape[-1]
+        return self.positions.shape[2]
 
     def episode_heat_kernel(self, episode: int) -> Tensor:
         """``H^t`` (T_e, N, N) over the steps of one episode."""
+        if self.heat_kernel is None:
+            raise ValueError("this rollout was recorded without the communication graph")
         return self.heat_kernel[episode, : int(self.lengths[episode])]
 
     def mean_heat_kernel(self, episode: int) -> Tensor:
@@ -101,6 +105,12 @@ class CommunicationRollout:
         agents, landmarks = self.final_positions()
         distances = torch.cdist(agents, landmarks).min(-1).values
         return distances.max(-1).values
+
+
+def communicates(policy: torch.nn.Module) -> bool:
+    """Whether ``policy`` weights messages with a :class:`MessageWeighting` layer (CDC and its
+    ablations do; MADDPG and plain IPPO do not)."""
+    return any(isinstance(module, MessageWeighting) for module in policy.modules())
 
 
 @contextmanager
@@ -141,21 +151,27 @@ def record_rollout(
     env: EnvBase,
     *,
     max_steps: int | None = None,
+    graph: bool | None = True,
 ) -> CommunicationRollout:
     """Run one greedy episode in each of ``env``'s environments and record the graph.
 
     Args:
-        policy: a policy containing a :class:`MessageWeighting` layer (run under
-            ``torch.no_grad()`` and ``ExplorationType.DETERMINISTIC``, as in evaluation).
+        policy: the policy, run under ``torch.no_grad()`` and
+            ``ExplorationType.DETERMINISTIC``, as in evaluation.
         env: a VMAS env built by :func:`torchrl_cdc.envs.make_env`; it is reset first.
         max_steps: stop after this many steps (default: the task's horizon). The metrics of a
             truncated episode are those of its steps so far.
+        graph: record ``H^t``; the policy must then contain a :class:`MessageWeighting` layer.
+            False records positions and metrics only (``heat_kernel`` is None); None records
+            the graph where the policy has one (e.g. to draw any run's episode).
     """
     scenario = scenario_of(env)
     task = scenario_name(env)
     steps = episode_horizon(env) if max_steps is None else min(max_steps, episode_horizon(env))
     if steps < 1:
         raise ValueError(f"max_steps must be positive, got {max_steps}")
+    if graph is None:
+        graph = communicates(policy)
 
     def snapshot() -> tuple[Tensor, Tensor]:
         agents = torch.stack([agent.state.pos for agent in scenario.world.agents], 1)
@@ -166,7 +182,7 @@ def record_rollout(
     with (
         torch.no_grad(),
         set_exploration_type(ExplorationType.DETERMINISTIC),
-        capture_message_weights(policy) as weights,
+        capture_message_weights(policy) if graph else nullcontext() as weights,
     ):
         td = env.reset()
         for _ in range(steps):
@@ -174,7 +190,8 @@ def record_rollout(
             positions.append(agents)
             landmarks.append(marks)
             td = policy(td)
-            td.set(AGENTS.heat_kernel, weights[-1])
+            if graph:
+                td.set(AGENTS.heat_kernel, weights[-1])
             td = env.step(td)
             records.append(td.exclude(*_BULKY_KEYS).clone())
             td = env.step_mdp(td)
@@ -188,7 +205,7 @@ def record_rollout(
     )
     return CommunicationRollout(
         scenario=task,
-        heat_kernel=rollout.get(AGENTS.heat_kernel).float(),
+        heat_kernel=rollout.get(AGENTS.heat_kernel).float() if graph else None,
         positions=torch.stack(positions, 1),
         landmarks=torch.stack(landmarks, 1),
         lengths=lengths,
@@ -207,14 +224,16 @@ def rollout_run(
     seed: int = 12_345,
     max_steps: int | None = None,
     device: str | None = None,
+    graph: bool | None = True,
 ) -> tuple[CommunicationRollout, LoadedRun]:
     """Roll out ``episodes`` greedy episodes of a saved run (optionally with another team size).
 
     The envs are built from the run's own task settings; ``seed`` defaults to the one of
-    :func:`torchrl_cdc.training.evaluation.evaluate_run`, so the metrics match it.
+    :func:`torchrl_cdc.training.evaluation.evaluate_run`, so the metrics match it. ``graph`` is
+    that of :func:`record_rollout`.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     env = make_run_env(run_dir, episodes, seed=seed, n_agents=n_agents, device=device)
     loaded = load_run(run_dir, env, checkpoint=checkpoint, device=device)
-    return record_rollout(loaded.policy, env, max_steps=max_steps), loaded
+    return record_rollout(loaded.policy, env, max_steps=max_steps, graph=graph), loaded

@@ -455,13 +455,21 @@ def _zero_absent(heat: Tensor, mask: Tensor | None) -> Tensor:
 
 
 @torch.no_grad()
+def _decomposition(s: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``eigh(L)`` of the prepared strengths ``s`` and the same-component mask, both constant:
+    the gradient goes through :class:`_HeatAtTimes`, not through ``eigh``."""
+    evals, evecs = torch.linalg.eigh(_normalized_laplacian(s.detach()))
+    return evals, evecs, _components(s.detach())
+
+
+@torch.no_grad()
 def _stable_selection(
     s: Tensor, grid: Tensor, delta: float, mask: Tensor | None
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """``eigh(L)`` of the prepared strengths ``s`` and, per entry, the grid index of ``p_hat``
     (-1 where none qualifies) with ``H(p_hat)_uv`` there."""
-    evals, evecs = torch.linalg.eigh(_normalized_laplacian(s.detach()))
-    separate = ~_components(s.detach())
+    evals, evecs, same = _decomposition(s)
+    separate = ~same
     if mask is not None:
         separate = separate | ~(mask.unsqueeze(-1) & mask.unsqueeze(-2))
     index, value = _stable_search(evals, evecs, grid, delta, separate)
@@ -526,9 +534,8 @@ def fixed_time_heat_kernel(
     if bool((p_tensor < 0).any()):
         raise ValueError("p must be non-negative")
     p_matrix = torch.broadcast_to(p_tensor, s.shape).contiguous()
+    evals, evecs, same = _decomposition(s)
     with torch.no_grad():
-        evals, evecs = torch.linalg.eigh(_normalized_laplacian(s.detach()))
-        same = _components(s.detach())
         if p_tensor.dim() == 0:
             value = (evecs * torch.exp(-p_tensor * evals).unsqueeze(-2)) @ evecs.mT
         else:
