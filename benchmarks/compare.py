@@ -14,9 +14,11 @@ seeds; basic sizes at 2.5M frames, scalable sizes at 1.5M.
 :func:`run_pending_on_ray` and the README's "Running on a cluster").
 
 Several ``compare.py`` processes may share a runs directory (say, one per core or machine on
-a shared disk): each run is claimed with a ``<run name>.lock`` file there, so two processes
-never train the same run, and a run another process has recorded meanwhile is not recorded
-twice. A lock left by a process that died on this host is taken over.
+a shared disk), locally or on Ray: each run is claimed with an advisory lock (``flock``) on a
+``<run name>.lock`` file there, so two processes never train the same run, and a run another
+process has recorded meanwhile is not recorded twice (``runs.jsonl`` is locked while a record
+is checked and appended). The kernel releases a lock when its holder dies, on a shared disk
+(NFS) once the holder's lease expires, so a retried or rerun task never waits for a dead one.
 
     python benchmarks/compare.py --algorithms cdc maddpg ippo-norm-adv --scenarios formation
     python benchmarks/compare.py --algorithms cdc-softmax cdc-mean cdc-knn cdc-mlp-critic
@@ -25,6 +27,7 @@ twice. A lock left by a process that died on this host is taken over.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import os
 import shlex
@@ -33,9 +36,9 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from torchrl_cdc.training.checkpoint import save_policy
@@ -243,42 +246,43 @@ class RunClaimed(RuntimeError):
     """Another live process is training this run."""
 
 
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+class TrainerKilled(RuntimeError):
+    """The trainer was killed by a signal (the OOM killer, say): worth a retry, which resumes."""
+
+
+class FlagsDiffer(ValueError):
+    """The run directory holds a run started with other flags."""
 
 
 @contextmanager
 def claim(runs_dir: Path, name: str) -> Iterator[None]:
-    """Hold ``runs_dir/<name>.lock`` while training ``name``; raise :class:`RunClaimed` if taken."""
+    """Hold an exclusive ``flock`` on ``runs_dir/<name>.lock`` while training ``name``; raise
+    :class:`RunClaimed` if a live process holds it. The file names its holder for that message."""
     runs_dir.mkdir(parents=True, exist_ok=True)
     lock = runs_dir / f"{name}.lock"
-    owner = f"{socket.gethostname()} {os.getpid()}"
-    for _attempt in range(2):
+    while True:
+        descriptor = os.open(lock, os.O_CREAT | os.O_RDWR)
         try:
-            descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            host, _, pid = lock.read_text().partition(" ")
-            if host == socket.gethostname() and pid.isdigit() and not _process_alive(int(pid)):
-                lock.unlink(missing_ok=True)  # left by a process that died
-                continue
-            raise RunClaimed(
-                f"{name} is being trained by {host} (pid {pid}); remove {lock} if it is not"
-            ) from None
-        with os.fdopen(descriptor, "w") as handle:
-            handle.write(owner)
-        break
-    else:
-        raise RunClaimed(f"{name}: could not take over the stale lock {lock}")
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(descriptor)
+            holder = lock.read_text().strip() if lock.exists() else ""
+            raise RunClaimed(f"{name} is being trained by {holder or 'another process'}") from None
+        try:
+            current = os.stat(lock).st_ino == os.fstat(descriptor).st_ino
+        except FileNotFoundError:
+            current = False
+        if current:
+            break
+        # The holder we waited on removed the file on release: lock the one that is there now.
+        os.close(descriptor)
     try:
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, f"{socket.gethostname()} (pid {os.getpid()})".encode())
         yield
     finally:
         lock.unlink(missing_ok=True)
+        os.close(descriptor)
 
 
 def run_one(
@@ -310,14 +314,17 @@ def train_run(
     extra: list[str],
     extend: bool = False,
     threads: int | None = None,
+    output: Path | None = None,
 ) -> dict:
     """Train or resume the run in ``runs_dir/<name>`` until it has an ``eval.json``.
 
-    What both backends run: the local thread pool and a Ray task (which may be retried after
-    its worker died, and then resumes from the run's last checkpoint). Returns where the run
-    is and how it was trained, for :func:`make_record`.
+    What both backends run, under the run's lock (:func:`train_claimed`): the local thread pool
+    and a Ray task (which may be retried after its worker or trainer died, and then resumes
+    from the run's last checkpoint). The trainer's output goes to ``output`` when given (Ray's
+    workers keep it from the driver). Returns where the run is and how it was trained, for
+    :func:`make_record`.
     """
-    script, flags = VARIANTS[variant]
+    script, _ = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
     out = Path(runs_dir) / name
     if extend and not out.exists():
@@ -325,21 +332,7 @@ def train_run(
         if shorter is not None:
             _start_from_shorter_run(shorter, out, frames)
     extended_from = _extended_from(out)
-    command = [
-        sys.executable,
-        str(ROOT / "examples" / script),
-        *flags,
-        "--scenario",
-        scenario,
-        "--n-agents",
-        str(n_agents),
-        "--seed",
-        str(seed),
-        "--frames",
-        str(frames),
-        "--no-progress-bar",
-        *extra,
-    ]
+    command = training_command(variant, scenario, n_agents, seed, frames, extra)
     _check_same_flags(out, command)
     if (out / "config.json").exists() and not (out / "eval.json").exists():
         command = [sys.executable, str(ROOT / "examples" / script), "--resume", _relative(str(out))]
@@ -351,7 +344,23 @@ def train_run(
         environment = dict(os.environ)
         if threads is not None:
             environment["OMP_NUM_THREADS"] = str(threads)
-        subprocess.run(command, check=True, cwd=ROOT, env=environment, preexec_fn=_die_with_parent)
+        with open(output, "a") if output is not None else nullcontext() as log:
+            try:
+                subprocess.run(
+                    command,
+                    check=True,
+                    cwd=ROOT,
+                    env=environment,
+                    preexec_fn=_die_with_parent,
+                    stdout=log,
+                    stderr=subprocess.STDOUT if log is not None else None,
+                )
+            except subprocess.CalledProcessError as error:
+                if error.returncode < 0:
+                    raise TrainerKilled(
+                        f"{name}: the trainer was killed by signal {-error.returncode}"
+                    ) from error
+                raise
     return {
         "run": name,
         "out": str(out),
@@ -359,6 +368,54 @@ def train_run(
         "extended_from": extended_from,
         "wall_seconds": round(time.time() - start, 1),
     }
+
+
+def training_command(
+    variant: str, scenario: str, n_agents: int, seed: int, frames: int, extra: list[str]
+) -> list[str]:
+    """The command that starts the run from scratch (a started one is resumed instead)."""
+    script, flags = VARIANTS[variant]
+    return [
+        sys.executable,
+        str(ROOT / "examples" / script),
+        *flags,
+        *("--scenario", scenario, "--n-agents", str(n_agents), "--seed", str(seed)),
+        *("--frames", str(frames), "--no-progress-bar"),
+        *extra,
+    ]
+
+
+def check_pending_flags(
+    pending: Sequence[tuple[str, str, int, int, int]], runs_dir: Path, extra: list[str]
+) -> None:
+    """Refuse the grid, before anything trains, if a pending run's folder holds a run started
+    with other flags (:func:`_check_same_flags`)."""
+    for run in pending:
+        _check_same_flags(Path(runs_dir) / run_name(*run), training_command(*run, extra))
+
+
+def _claimed(run: tuple[str, str, int, int, int], runs_dir: Path, work: Callable[[], dict]):
+    """``work()`` under the run's lock; ``None`` if another process recorded the run meanwhile.
+
+    Raises :class:`RunClaimed` while another process trains it.
+    """
+    name = run_name(*run)
+    with claim(Path(runs_dir), name):
+        return None if name in recorded() else work()
+
+
+def train_claimed(
+    run: tuple[str, str, int, int, int],
+    runs_dir: Path,
+    extra: list[str],
+    extend: bool,
+    threads: int | None,
+    output: Path | None = None,
+) -> dict | None:
+    """A Ray task: :func:`train_run` under the run's lock (the driver makes the record)."""
+    return _claimed(
+        run, runs_dir, lambda: train_run(*run, runs_dir, extra, extend, threads, output)
+    )
 
 
 def _run_flags(command: Sequence[str]) -> list[str]:
@@ -387,7 +444,7 @@ def _check_same_flags(out: Path, command: Sequence[str]) -> None:
         return
     started = shlex.split(json.loads(config.read_text()).get("command", ""))
     if started and _run_flags(started) != _run_flags(command[1:]):
-        raise SystemExit(
+        raise FlagsDiffer(
             f"{out} was started as {shlex.join(_run_flags(started))!r}, not "
             f"{shlex.join(_run_flags(command[1:]))!r}: pass another --runs-dir, or move that run "
             "away to train it again"
@@ -416,6 +473,8 @@ def make_record(
 ) -> dict:
     """Copy a finished run's artefacts to ``benchmarks/results/runs/`` and build its record."""
     name, out = trained["run"], Path(trained["out"])
+    if not (out / "eval.json").is_file():
+        raise FileNotFoundError(f"{name}: the trainer exited without writing {out / 'eval.json'}")
     extended_from = trained["extended_from"]
     report = json.loads((out / "eval.json").read_text())
     saved = RESULTS / "runs" / name
@@ -509,9 +568,14 @@ def _start_from_shorter_run(shorter: Path, out: Path, frames: int) -> str | None
     done = _finished_frames(shorter)
     if done is None or done >= frames:
         return None
-    shutil.copytree(shorter, out)
-    (out / "eval.json").unlink()
-    (out / EXTENDED_FROM).write_text(shorter.name)
+    # Built aside and renamed into place, so that an interruption never leaves ``out`` holding
+    # the shorter run's eval.json (which would then pass for the longer run's result).
+    partial = out.with_name(out.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(shorter, partial)
+    (partial / "eval.json").unlink()
+    (partial / EXTENDED_FROM).write_text(shorter.name)
+    partial.rename(out)
     print(f"{out.name}: continuing {shorter.name} from {done:,} to {frames:,} frames")
     return shorter.name
 
@@ -637,6 +701,10 @@ def main() -> None:
     # absolute(), not resolve(): a runs folder linked into the checkout from elsewhere (one that
     # outlives a worktree) is still recorded as the repository-relative path it was given.
     runs_dir = args.runs_dir.absolute()
+    try:
+        check_pending_flags(pending, runs_dir, extra)
+    except FlagsDiffer as error:
+        raise SystemExit(str(error)) from None
     save_missing_policies(runs_dir)
     if args.ray is not None:
         failed = run_pending_on_ray(
@@ -682,15 +750,10 @@ def run_claimed(
     extend: bool,
     threads: int | None,
 ) -> dict | None:
-    """:func:`run_one` under the run's lock; ``None`` if another process recorded it meanwhile.
-
-    Raises :class:`RunClaimed` while another process trains it.
-    """
-    name = run_name(*run)
-    with claim(runs_dir, name):
-        if name in recorded():
-            return None
-        return run_one(*run, runs_dir, extra, extend=extend, threads=threads)
+    """:func:`run_one` under the run's lock (:func:`_claimed`)."""
+    return _claimed(
+        run, runs_dir, lambda: run_one(*run, runs_dir, extra, extend=extend, threads=threads)
+    )
 
 
 def run_pending(
@@ -718,18 +781,32 @@ def run_pending(
             name = run_name(*futures[future])
             try:
                 record = future.result()
-            except subprocess.CalledProcessError as error:
-                print(f"{name}: failed with exit status {error.returncode}")
-                failed.append(name)
-                continue
             except RunClaimed as claimed:
                 print(f"skipped: {claimed}")
+                continue
+            except Exception as error:  # noqa: BLE001 - one failed run must not stop the grid
+                print(f"{name}: failed ({_describe(error)})")
+                failed.append(name)
                 continue
             if record is None:
                 print(f"{name}: already recorded by another process")
                 continue
             append_record(record)
     return failed
+
+
+def _describe(error: BaseException) -> str:
+    if isinstance(error, subprocess.CalledProcessError):
+        return f"exit status {error.returncode}"
+    return f"{type(error).__name__}: {error}"
+
+
+def _tail(path: Path, lines: int = 5) -> str:
+    if not path.is_file():
+        return ""
+    return "".join(
+        f"\n    {line}" for line in path.read_text(errors="replace").splitlines()[-lines:]
+    )
 
 
 def run_pending_on_ray(
@@ -743,13 +820,18 @@ def run_pending_on_ray(
 ) -> list[str]:
     """Train the pending runs as Ray tasks; return the names of those that failed.
 
-    Each task reserves ``cpus_per_run`` CPUs and runs its trainer with as many threads. A task
-    whose worker dies (a node lost, a process killed) is retried up to ``max_retries`` times
-    and resumes from the run's last checkpoint, so ``runs_dir`` must be storage that every
-    node sees at the same path. A run that fails by itself (a bad flag, a non-finite loss) is
-    not retried. The driver alone copies artefacts and appends to ``runs.jsonl``.
+    Each task reserves ``cpus_per_run`` CPUs and runs its trainer with as many threads, under
+    the run's lock (a second driver's task for a run being trained is skipped). A task whose
+    worker or trainer dies (a node lost, a process killed) is retried up to ``max_retries``
+    times and resumes from the run's last checkpoint, so ``runs_dir`` must be storage that
+    every node sees at the same path. A run that fails by itself (a bad flag, a non-finite
+    loss) is not retried. The driver alone copies artefacts and appends to ``runs.jsonl``. A run's
+    trainer output goes to ``runs_dir/<name>.log``, whose last lines a failure prints.
     """
-    import ray
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise SystemExit('--ray needs Ray: pip install -e ".[ray]"') from None
 
     if cpus_per_run < 1:
         raise SystemExit(f"--cpus-per-run must be at least 1, got {cpus_per_run}")
@@ -758,11 +840,14 @@ def run_pending_on_ray(
     if __name__ in sys.modules and __name__ != "__main__":
         # By value, as a script's functions are: workers need not find this file to import it.
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    task = ray.remote(train_run).options(
-        num_cpus=cpus_per_run, max_retries=max_retries, retry_exceptions=False
+    task = ray.remote(train_claimed).options(
+        num_cpus=cpus_per_run, max_retries=max_retries, retry_exceptions=[TrainerKilled]
     )
+    runs_dir = Path(runs_dir).absolute()
     futures = {
-        task.remote(*run, Path(runs_dir).absolute(), extra, extend, cpus_per_run): run
+        task.remote(
+            run, runs_dir, extra, extend, cpus_per_run, runs_dir / f"{run_name(*run)}.log"
+        ): run
         for run in pending
     }
     failed: list[str] = []
@@ -773,24 +858,37 @@ def run_pending_on_ray(
         name = run_name(*run)
         try:
             trained = ray.get(ready[0])
-        except ray.exceptions.RayError as error:
-            print(f"{name}: failed ({type(error).__name__}: {str(error).splitlines()[0]})")
+            record = None if trained is None else make_record(trained, *run, extra)
+        except Exception as error:  # noqa: BLE001 - one failed run must not stop the grid
+            cause = getattr(error, "cause", None) or error  # a task's own exception
+            if isinstance(cause, RunClaimed):
+                print(f"skipped: {cause}")
+                continue
+            log = runs_dir / f"{name}.log"
+            print(f"{name}: failed ({_describe(cause)}); trainer output in {log}{_tail(log)}")
             failed.append(name)
             continue
-        if name in recorded():  # a second driver on the same grid got there first
+        if record is None:
             print(f"{name}: already recorded by another process")
             continue
-        append_record(make_record(trained, *run, extra))
+        append_record(record)
     return failed
 
 
-def append_record(record: dict) -> None:
-    """Only the driver writes ``runs.jsonl``, one line per finished run."""
+def append_record(record: dict) -> bool:
+    """Append one line to ``runs.jsonl`` unless the run is in it already; the check and the
+    write hold an exclusive lock on the file, so that two drivers never record a run twice."""
     RECORDS.parent.mkdir(parents=True, exist_ok=True)
-    with RECORDS.open("a") as handle:
+    with RECORDS.open("a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        handle.seek(0)
+        if any(line.strip() and json.loads(line)["run"] == record["run"] for line in handle):
+            print(f"{record['run']}: already recorded by another process")
+            return False
         handle.write(json.dumps(record) + "\n")
     metric = record["primary_metric"]
     print(f"{record['run']}: {metric} = {record['metrics'][metric]}")
+    return True
 
 
 if __name__ == "__main__":

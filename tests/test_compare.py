@@ -44,6 +44,8 @@ def test_extend_copies_a_finished_shorter_run_and_leaves_it_untouched(tmp_path):
 def test_an_interrupted_extension_still_names_its_shorter_run_when_resumed(tmp_path, monkeypatch):
     import subprocess
 
+    import pytest
+
     compare = load_compare()
     fake_run(tmp_path / "cdc_line_N4_s1_f1500000", 1_500_000)
     commands = []
@@ -59,10 +61,8 @@ def test_an_interrupted_extension_still_names_its_shorter_run_when_resumed(tmp_p
     train = lambda extend: compare.train_run(  # noqa: E731
         "cdc", "line", 4, 1, 2_500_000, tmp_path, [], extend=extend
     )
-    try:
+    with pytest.raises(compare.TrainerKilled, match="killed by signal 9"):
         train(extend=True)
-    except subprocess.CalledProcessError:
-        pass
     for extend in (True, False):  # resumed with or without --extend
         (tmp_path / "cdc_line_N4_s1" / "eval.json").unlink(missing_ok=True)
         trained = train(extend)
@@ -158,19 +158,102 @@ def test_a_run_claimed_by_a_live_process_is_skipped_and_a_dead_ones_lock_taken_o
     import pytest
 
     compare = load_compare()
-    lock = tmp_path / "cdc_formation_N4_s0.lock"
-    lock.write_text(f"{socket.gethostname()} {os.getpid()}")
-    with pytest.raises(compare.RunClaimed, match="being trained"):
-        with compare.claim(tmp_path, "cdc_formation_N4_s0"):
-            pass
+    name = "cdc_formation_N4_s0"
+    lock = tmp_path / f"{name}.lock"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_CLAIM, str(ROOT / "benchmarks"), str(tmp_path), name],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "holding"
+        with pytest.raises(compare.RunClaimed, match=f"being trained by .*pid {holder.pid}"):
+            with compare.claim(tmp_path, name):
+                pass
+        assert lock.exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # Killed without releasing it: the kernel drops the lock, and the file it left is reused.
     assert lock.exists()
-
-    dead = subprocess.Popen(["true"])
-    dead.wait()
-    lock.write_text(f"{socket.gethostname()} {dead.pid}")
-    with compare.claim(tmp_path, "cdc_formation_N4_s0"):
-        assert lock.read_text() == f"{socket.gethostname()} {os.getpid()}"
+    with compare.claim(tmp_path, name):
+        assert lock.read_text() == f"{socket.gethostname()} (pid {os.getpid()})"
+        with pytest.raises(compare.RunClaimed):  # a second claim, even from this process
+            with compare.claim(tmp_path, name):
+                pass
     assert not lock.exists()
+
+
+HOLD_CLAIM = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+from pathlib import Path
+import compare
+with compare.claim(Path(sys.argv[2]), sys.argv[3]):
+    print("holding", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_a_record_is_appended_once_and_a_bad_run_does_not_stop_the_grid(tmp_path, monkeypatch):
+    import pytest
+
+    compare = load_compare()
+    compare.RESULTS, compare.RECORDS = tmp_path, tmp_path / "runs.jsonl"
+    record = {"run": "cdc_formation_N4_s0", "primary_metric": "success", "metrics": {"success": 1}}
+    assert compare.append_record(record) is True
+    assert compare.append_record(record) is False
+    assert len(compare.RECORDS.read_text().splitlines()) == 1
+
+    def broken_for_seed_1(variant, scenario, n_agents, seed, *args, **kwargs):
+        if seed == 1:
+            raise FileNotFoundError("the trainer exited without writing eval.json")
+        return {**record, "run": compare.run_name(variant, scenario, n_agents, seed)}
+
+    monkeypatch.setattr(compare, "run_one", broken_for_seed_1)
+    pending = [("cdc", "formation", 4, seed, 2_500_000) for seed in (1, 2)]
+    assert compare.run_pending(pending, tmp_path / "runs", [], extend=False, jobs=1) == [
+        "cdc_formation_N4_s1"
+    ]
+    assert compare.recorded() == {"cdc_formation_N4_s0", "cdc_formation_N4_s2"}
+    with pytest.raises(FileNotFoundError, match="without writing"):
+        compare.make_record(
+            {"run": "x", "out": str(tmp_path / "empty"), "extended_from": None},
+            *("cdc", "formation", 4, 0, 2_500_000, []),
+        )
+
+
+def test_an_interrupted_extension_leaves_no_run_that_passes_for_finished(tmp_path, monkeypatch):
+    compare = load_compare()
+    shorter, longer = tmp_path / "short", tmp_path / "long"
+    fake_run(shorter, 2_500_000)
+    real_rename = Path.rename
+
+    def killed_before_renaming(self, target):
+        raise KeyboardInterrupt  # the worst moment: everything copied, eval.json included
+
+    monkeypatch.setattr(Path, "rename", killed_before_renaming)
+    try:
+        compare._start_from_shorter_run(shorter, longer, 3_500_000)
+    except KeyboardInterrupt:
+        pass
+    assert not longer.exists()
+    monkeypatch.setattr(Path, "rename", real_rename)
+    assert compare._start_from_shorter_run(shorter, longer, 3_500_000) == "short"
+    assert not (longer / "eval.json").exists() and not longer.with_name("long.partial").exists()
+
+
+def test_a_grid_with_a_run_started_with_other_flags_is_refused_before_training(tmp_path):
+    import pytest
+
+    compare = load_compare()
+    out = tmp_path / "cdc_formation_N4_s1"
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps({"command": "train_cdc.py --lr-actor 0.1"}))
+    pending = [("cdc", "formation", 4, seed, 2_500_000) for seed in (0, 1)]
+    with pytest.raises(compare.FlagsDiffer, match="cdc_formation_N4_s1 was started as"):
+        compare.check_pending_flags(pending, tmp_path, [])
+    compare.check_pending_flags(pending[:1], tmp_path, [])
 
 
 def test_a_run_recorded_by_another_process_is_not_recorded_twice(tmp_path, monkeypatch):
@@ -292,9 +375,9 @@ def test_a_run_started_with_other_flags_is_neither_reused_nor_resumed(tmp_path):
     same = [python, script, "--scenario", "formation", "--seed", "0", "--frames", "2500000"]
     same += ["--no-progress-bar", "--lr-actor", "0.001"]
     compare._check_same_flags(out, same)  # another budget and --out: a continuation
-    with pytest.raises(SystemExit, match="--lr-actor 0.0003"):
+    with pytest.raises(compare.FlagsDiffer, match="--lr-actor 0.0003"):
         compare._check_same_flags(out, [*same[:-1], "0.0003"])
-    with pytest.raises(SystemExit, match="another --runs-dir"):
+    with pytest.raises(compare.FlagsDiffer, match="another --runs-dir"):
         compare._check_same_flags(out, same[:-2])
     compare._check_same_flags(tmp_path / "new_run", same[:-2])  # nothing started there yet
 

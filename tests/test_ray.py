@@ -66,6 +66,24 @@ def test_a_ray_grid_writes_the_records_the_local_backend_writes(tmp_path, local_
     assert {on_ray.run_name(*run) for run in pending} <= on_ray.recorded()
 
 
+def test_a_ray_task_skips_a_claimed_run_and_a_failure_shows_the_trainers_error(
+    tmp_path, local_ray, capsys
+):
+    compare = compare_into(tmp_path / "results")
+    runs_dir = tmp_path / "runs"
+    run = ("cdc", "formation", 4, 0, 3_000)
+    with compare.claim(runs_dir, compare.run_name(*run)):  # another driver trains it
+        assert compare.run_pending_on_ray([run], runs_dir, TINY, False, None) == []
+    assert "skipped: cdc_formation_N4_s0_f3000 is being trained by" in capsys.readouterr().out
+    assert not compare.RECORDS.exists()
+
+    failed = compare.run_pending_on_ray([run], runs_dir, [*TINY, "--num-envs", "0"], False, None)
+    assert failed == ["cdc_formation_N4_s0_f3000"]
+    out = capsys.readouterr().out
+    assert "failed (exit status 2); trainer output in" in out
+    assert "num_envs must be positive" in out  # the trainer's own message, from its log
+
+
 def _trainer_of(run_dir: Path) -> int | None:
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
