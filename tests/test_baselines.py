@@ -55,6 +55,13 @@ def test_cdc_ablation_switches(tmp_path, flags):
     name = flags[0].lstrip("-").replace("-", "_")
     expected = type(config[name])(flags[1])
     assert config[name] == expected
+    if flags[0] == "--critic":
+        # An MLP-critic policy still runs with another team size (its critic is not needed),
+        # and the loaded run reports the config it was trained with.
+        from torchrl_cdc.training.run_loader import load_run, make_run_env
+
+        loaded = load_run(out, make_run_env(out, 1, seed=0, n_agents=5))
+        assert loaded.algorithm_config.critic == "mlp"
 
 
 def test_time_step_sets_the_actors_search_grid():

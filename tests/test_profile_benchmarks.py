@@ -23,6 +23,8 @@ def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
     )
     with pytest.raises(ValueError, match="needs with_recipe=True"):
         load_run(run, make_run_env(run, 1, seed=0), with_replay_buffer=True)
+    with pytest.raises(ValueError, match="trained with 4 agents: its critic and replay buffer"):
+        load_run(run, make_run_env(run, 1, seed=0, n_agents=5), with_recipe=True)
     ms, rows = profiler.profile_updates(loaded.recipe, updates=1, top=3)
     assert ms > 0 and len(rows) == 3
 

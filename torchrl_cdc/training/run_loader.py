@@ -141,10 +141,18 @@ def load_run(
         )
     state = load_checkpoint(path, map_location=device)
     n_agents = env.full_action_spec[AGENTS.action].shape[-2]
-    if getattr(algo_config, "critic", None) == "mlp" and n_agents != train_config.n_agents:
-        algo_config.critic = "lstm"  # the fixed-size critic is not used by the policy
-    recipe = ALGORITHMS[algorithm].recipe_cls(env, algo_config, device=device)
+    other_size = n_agents != train_config.n_agents
+    built_config = algo_config
+    if getattr(algo_config, "critic", None) == "mlp" and other_size:
+        # The fixed-size critic is not used by the policy; the returned config stays the run's.
+        built_config = dataclasses.replace(algo_config, critic="lstm")
+    recipe = ALGORITHMS[algorithm].recipe_cls(env, built_config, device=device)
     if with_recipe:
+        if other_size:
+            raise ValueError(
+                f"{run_dir} was trained with {train_config.n_agents} agents: its critic and "
+                f"replay buffer load only with that team size, not {n_agents}"
+            )
         if "recipe" not in state:
             raise ValueError(
                 f"{path} holds the policy only; the critic needs a training checkpoint"
