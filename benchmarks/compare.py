@@ -320,9 +320,9 @@ def train_run(
 
     What both backends run, each under the run's lock (:func:`run_claimed` for the local
     thread pool, :func:`train_claimed` for a Ray task, which may be retried after its worker
-    or trainer died, and then resumes from the run's last checkpoint). The trainer's output goes to ``output`` when given (Ray's
-    workers keep it from the driver). Returns where the run is and how it was trained, for
-    :func:`make_record`.
+    or trainer died, and then resumes from the run's last checkpoint). The trainer's output
+    goes to ``output`` when given (Ray's workers keep it from the driver). Returns where the
+    run is and how it was trained, for :func:`make_record`.
     """
     script, _ = VARIANTS[variant]
     name = run_name(variant, scenario, n_agents, seed, frames)
