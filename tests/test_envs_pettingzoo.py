@@ -66,6 +66,13 @@ def test_pettingzoo_seeding_and_arguments() -> None:
         make_pettingzoo_env("simple_spread_v3", 1, seed=0)
     with pytest.raises(ValueError, match="unknown PettingZoo task"):
         make_pettingzoo_env("simple_tag_v3", 3, seed=0)
+    for bad_ratio in (2.0, -0.1, "0.5", True, float("nan")):
+        with pytest.raises(ValueError, match="local_ratio must be a number in"):
+            make_pettingzoo_env("simple_spread_v3", 3, seed=0, local_ratio=bad_ratio)
+    with pytest.raises(ValueError, match="terminate_on_success must be a bool"):
+        make_pettingzoo_env("simple_spread_v3", 3, seed=0, terminate_on_success="false")
+    shared = make_pettingzoo_env("simple_spread_v3", 3, seed=0, local_ratio=0, num_envs=1)
+    assert shared.reset()["agents", "observation"].shape == (1, 3, 18)
 
 
 def copy_state_into_mpe2(scenario, world, b: int) -> None:

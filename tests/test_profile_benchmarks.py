@@ -6,6 +6,7 @@ import pytest
 import torch
 from scripts import load_script
 
+from torchrl_cdc.envs import make_env
 from torchrl_cdc.training import cli, load_run, make_run_env
 from torchrl_cdc.training.checkpoint import load_checkpoint
 
@@ -25,6 +26,12 @@ def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
         load_run(run, make_run_env(run, 1, seed=0), with_replay_buffer=True)
     with pytest.raises(ValueError, match="trained with 4 agents: its critic and replay buffer"):
         load_run(run, make_run_env(run, 1, seed=0, n_agents=5), with_recipe=True)
+    # Refused by task, not by a size mismatch, which tasks observing equal sizes would not have.
+    with pytest.raises(ValueError, match="trained on formation; it cannot act in a line env"):
+        load_run(run, make_env("line", 4, 1, seed=0))
+    torch.save({"state_dict": {"weight": torch.ones(1)}}, run / "checkpoints" / "foreign.pt")
+    with pytest.raises(ValueError, match=r"not a torchrl-cdc checkpoint.*keys: state_dict\)"):
+        load_run(run, make_run_env(run, 1, seed=0), checkpoint="foreign.pt")
     ms, rows = profiler.profile_updates(loaded.recipe, updates=1, top=3)
     assert ms > 0 and len(rows) == 3
 

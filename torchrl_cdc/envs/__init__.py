@@ -6,7 +6,7 @@
   Navigation Control with the same keys (:func:`make_pettingzoo_env`).
 * :func:`evaluate` runs complete episodes and returns the paper's metrics for the task;
   :data:`PRIMARY_METRIC` names the one to select models on; :func:`scenario_name` recovers the
-  task of an env.
+  task of an env, :func:`task_of` that of a ``make_env`` name.
 * :func:`oracle_policy` is a scripted policy with privileged information for each task.
 
 Formation and Line Control follow Agarwal, Kumar & Sycara (2019); Navigation Control is MPE's
@@ -24,6 +24,7 @@ from torchrl_cdc.envs.make_env import (
     make_env,
     scenario_name,
     scenario_of,
+    task_of,
 )
 from torchrl_cdc.envs.metrics import METRICS, PRIMARY_METRIC, evaluate
 from torchrl_cdc.envs.navigation import NavigationScenario
@@ -51,4 +52,5 @@ __all__ = [
     "oracle_policy",
     "scenario_name",
     "scenario_of",
+    "task_of",
 ]

@@ -29,6 +29,7 @@ from torchrl_cdc.envs.navigation import NavigationScenario
 from torchrl_cdc.envs.pack import PackScenario
 from torchrl_cdc.envs.pettingzoo import (
     PETTINGZOO_SCENARIOS,
+    PETTINGZOO_TASKS,
     PettingZooTaskInfo,
     make_pettingzoo_env,
     pettingzoo_info,
@@ -129,6 +130,14 @@ def _vmas_env(
         mpe_discrete_actions=not continuous_actions,
         **config,
     )
+
+
+def task_of(name: str) -> str:
+    """The task (one of :data:`SCENARIOS`) that ``make_env(name, ...)`` builds.
+
+    ``"simple_spread_v3"`` is ``"navigation"``; a name of :data:`SCENARIOS` is its own task.
+    """
+    return PETTINGZOO_TASKS.get(name, name)
 
 
 def scenario_name(env: EnvBase) -> str:

@@ -37,7 +37,7 @@ from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.keys import AGENTS, GROUP
 
 PETTINGZOO_SCENARIOS: tuple[str, ...] = ("simple_spread_v3",)
-_TASK_OF = {"simple_spread_v3": "navigation"}
+PETTINGZOO_TASKS = {"simple_spread_v3": "navigation"}
 _DEFAULT_HORIZON = {"simple_spread_v3": 25}
 _KWARG_DEFAULTS: dict[str, Any] = {"local_ratio": 0.5, "terminate_on_success": False}
 SIMPLE_SPREAD_AGENT_RADIUS = 0.15  # mpe2 simple_spread's agent.size
@@ -82,7 +82,7 @@ def make_pettingzoo_env(
 
     Raises:
         ImportError: mpe2/pettingzoo is not installed.
-        ValueError: unknown name, team size or kwargs.
+        ValueError: unknown name, invalid team size, unknown or invalid kwargs.
     """
     _check_arguments(name, n_agents, num_envs, max_steps, scenario_kwargs)
     _require_mpe2()
@@ -102,7 +102,9 @@ def make_pettingzoo_env(
         for i in range(num_envs)
     ]
     base = SerialEnv(num_envs, makers, device=device)
-    info = PettingZooTaskInfo(name, _TASK_OF[name], n_agents, horizon, SIMPLE_SPREAD_AGENT_RADIUS)
+    info = PettingZooTaskInfo(
+        name, PETTINGZOO_TASKS[name], n_agents, horizon, SIMPLE_SPREAD_AGENT_RADIUS
+    )
     setattr(base, _INFO_ATTRIBUTE, info)
     return TransformedEnv(
         base, RewardSum(in_keys=[AGENTS.reward], out_keys=[AGENTS.episode_reward])
@@ -126,6 +128,14 @@ def _check_arguments(
     for label, value in (("num_envs", num_envs), ("max_steps", max_steps)):
         if value is not None:
             check_positive_int(label, value)
+    # Checked here because mpe2 takes any value: a string "false" would be truthy, and a ratio
+    # outside [0, 1] fails deep in its reward code with a bare AssertionError.
+    options = {**_KWARG_DEFAULTS, **scenario_kwargs}
+    terminate, ratio = options["terminate_on_success"], options["local_ratio"]
+    if not isinstance(terminate, bool):
+        raise ValueError(f"{name}: terminate_on_success must be a bool, got {terminate!r}")
+    if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not 0 <= ratio <= 1:
+        raise ValueError(f"{name}: local_ratio must be a number in [0, 1], got {ratio!r}")
 
 
 def _require_mpe2() -> None:

@@ -21,6 +21,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_cdc.algorithms import ALGORITHMS
 from torchrl_cdc.algorithms.base import Recipe
+from torchrl_cdc.envs import scenario_name, task_of
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.buffer_io import restore_replay_buffer
 from torchrl_cdc.training.checkpoint import load_checkpoint
@@ -97,6 +98,18 @@ def run_device(
     return train_config.device
 
 
+def _check_task(run_dir: Path, train_config: TrainConfig, env: EnvBase) -> None:
+    """Refuse an env of another task: with the same observation size its weights would load
+    and act, meaninglessly."""
+    try:
+        env_task = scenario_name(env)
+    except ValueError:
+        return  # an env of the caller's own making: nothing to compare with
+    run_task = task_of(train_config.scenario)
+    if env_task != run_task:
+        raise ValueError(f"{run_dir} was trained on {run_task}; it cannot act in a {env_task} env")
+
+
 def load_run(
     run_dir: str | Path,
     env: EnvBase,
@@ -140,6 +153,12 @@ def load_run(
             f"{run_dir} has no checkpoint {checkpoint!r}; it has: {', '.join(saved) or 'none'}"
         )
     state = load_checkpoint(path, map_location=device)
+    if not {"policy", "frames_done"} <= state.keys():
+        raise ValueError(
+            f"{path} is not a torchrl-cdc checkpoint: it has no policy weights "
+            f"(its keys: {', '.join(map(str, list(state)[:8])) or 'none'})"
+        )
+    _check_task(run_dir, train_config, env)
     n_agents = env.full_action_spec[AGENTS.action].shape[-2]
     other_size = n_agents != train_config.n_agents
     built_config = algo_config
