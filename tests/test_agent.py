@@ -122,6 +122,16 @@ def test_actor_shapes_for_any_team_size(spec_fn, n_agents):
 
 
 @pytest.mark.parametrize("spec_fn", [continuous_spec, discrete_spec])
+def test_actor_reads_and_writes_its_own_group_only(spec_fn):
+    actor = CDCActor(OBS_DIM, spec_fn(3), message_dim=16, group="team", write_weights=True)
+    obs = observations((2,), 3)["agents", "observation"]
+    td = actor(TensorDict({("team", "observation"): obs}, [2]))
+    assert list(td.keys()) == ["team"]
+    head_output = "action_preactivation" if spec_fn is continuous_spec else "logits"
+    assert {"action", head_output, "message", "heat_kernel"} <= set(td["team"].keys())
+
+
+@pytest.mark.parametrize("spec_fn", [continuous_spec, discrete_spec])
 def test_actor_is_permutation_equivariant(spec_fn):
     torch.manual_seed(0)
     actor = CDCActor(OBS_DIM, spec_fn(5), message_dim=16)
@@ -136,6 +146,10 @@ def test_discrete_head_is_greedy_when_deterministic_and_samples_otherwise():
         greedy = head(td.clone())
     logits = greedy["agents", "logits"]
     assert torch.equal(greedy["agents", "action"].argmax(-1), logits.argmax(-1))
+    # MEAN too: TorchRL's noise modules add none under it, and evaluation loops still use it.
+    for greedy_type in (ExplorationType.MODE, ExplorationType.MEAN):
+        with set_exploration_type(greedy_type):
+            assert torch.equal(head(td.clone())["agents", "action"], greedy["agents", "action"])
     with set_exploration_type(ExplorationType.RANDOM):
         sampled = head(td.clone())["agents", "action"]
     assert not torch.equal(sampled, greedy["agents", "action"])

@@ -226,6 +226,12 @@ def test_isolated_node_keeps_its_own_heat() -> None:
     assert_close(actual, reference_stable_heat_kernel(strength.detach()))
     (grad,) = torch.autograd.grad(actual.sum(), strength)
     assert torch.isfinite(grad).all()
+    # The module's convention: an isolated node's edges get no gradient, and the rest of the
+    # graph gets the gradient it has without that node.
+    assert (grad[:, 0, :] == 0).all() and (grad[:, :, 0] == 0).all()
+    rest = strength[:, 1:, 1:].detach().requires_grad_(True)
+    (rest_grad,) = torch.autograd.grad(stable_heat_kernel(rest).sum(), rest)
+    assert_close(grad[:, 1:, 1:], rest_grad)
 
 
 def test_disconnected_components_exchange_nothing() -> None:

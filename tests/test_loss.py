@@ -122,6 +122,16 @@ def test_target_uses_terminated_and_broadcasts_root_flags():
     assert batch["next", "agents", "terminated"].shape == (BATCH, N_AGENTS, 1)
 
 
+def test_a_batch_trimmed_to_in_keys_keeps_what_the_loss_reads():
+    torch.manual_seed(0)
+    loss = make_loss()
+    batch = make_batch()
+    assert {("next", "done"), ("next", "terminated")} <= set(loss.in_keys)
+    trimmed = loss(batch.select(*loss.in_keys, strict=False))
+    full = loss(batch)
+    torch.testing.assert_close(trimmed["loss_value"], full["loss_value"])
+
+
 def test_set_keys_renames_inputs():
     torch.manual_seed(0)
     loss = make_loss()

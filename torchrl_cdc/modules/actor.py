@@ -87,6 +87,7 @@ class CDCActor(TensorDictSequential):
             in_key=keys.message,
             action_key=keys.action,
             logits_key=keys.logits,
+            preactivation_key=keys.action_preactivation,
             extra_in_keys=(keys.observation,) if policy_sees_observation else (),
             extra_in_features=observation_dim if policy_sees_observation else 0,
         )

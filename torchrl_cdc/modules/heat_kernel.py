@@ -256,13 +256,16 @@ def _strength_grad(s: Tensor, grad_laplacian: Tensor) -> Tensor:
     """Gradient with respect to ``s`` through ``L = I - A``, ``A_uv = r_u s_uv r_v``, r = d^-1/2.
 
     With ``dr_u = -r_u^3 dd_u / 2`` and a symmetric ``G = dF/dL``:
-    ``dF/ds_ab = -G_ab r_a r_b + r_a^2 sum_v G_av A_av``. Isolated nodes (r = 0) get 0.
+    ``dF/ds_ab = -G_ab r_a r_b + r_a^2 sum_v G_av A_av``. Every edge of an isolated node gets 0
+    (the module's convention): the formula would keep the term through the other end's degree.
     """
     degree = s.sum(-1)
-    inv_sqrt = torch.where(degree > 0, degree.clamp_min(1e-300).rsqrt(), torch.zeros_like(degree))
+    connected = degree > 0
+    inv_sqrt = torch.where(connected, degree.clamp_min(1e-300).rsqrt(), torch.zeros_like(degree))
     outer = inv_sqrt.unsqueeze(-1) * inv_sqrt.unsqueeze(-2)
     scaled = grad_laplacian * outer
-    return (inv_sqrt.square() * (scaled * s).sum(-1)).unsqueeze(-1) - scaled
+    grad = (inv_sqrt.square() * (scaled * s).sum(-1)).unsqueeze(-1) - scaled
+    return grad * (connected.unsqueeze(-1) & connected.unsqueeze(-2))
 
 
 def _laplacian_grad(evals: Tensor, evecs: Tensor, times: Tensor, grad_heat: Tensor) -> Tensor:

@@ -4,7 +4,8 @@ Continuous actions are deterministic and bounded to the action spec (a scaled ``
 collector adds exploration noise with TorchRL's ``AdditiveGaussianModule`` or
 ``OrnsteinUhlenbeckProcessModule``. Discrete actions are one-hot: under exploration (and in the
 loss, as in the paper) they are straight-through Gumbel-softmax samples, so gradients reach the
-logits; under ``ExplorationType.DETERMINISTIC``/``MODE`` they are the greedy one-hot.
+logits; under ``ExplorationType.DETERMINISTIC``, ``MODE`` or ``MEAN`` (the types under which
+TorchRL's noise modules add no noise) they are the greedy one-hot.
 """
 
 from __future__ import annotations
@@ -84,11 +85,14 @@ class DiscreteHead(_MLPHead):
 
     def forward(self, message: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         logits = self.net(message)
-        if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
+        if exploration_type() in _GREEDY:
             action = F.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
         else:
             action = F.gumbel_softmax(logits, tau=self.temperature, hard=True)
         return action, logits
+
+
+_GREEDY = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
 
 
 def per_agent_bounds(action_spec: Bounded) -> tuple[torch.Tensor, torch.Tensor]:

@@ -20,13 +20,15 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey
+from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DDPGLoss
 
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.objectives.flags import broadcast_root_flags
+
+_ROOT_FLAGS = ("done", "terminated")
 
 
 class CDCLoss(DDPGLoss):
@@ -104,11 +106,18 @@ class CDCLoss(DDPGLoss):
             use_prioritized_weights=False,
         )
 
+    def _set_in_keys(self) -> None:
+        super()._set_in_keys()
+        # The root flags stand in for the group's where the env writes only those (VMAS), so a
+        # batch trimmed to ``in_keys`` keeps them.
+        root_flags = {unravel_key(("next", flag)) for flag in _ROOT_FLAGS}
+        self._in_keys = sorted({*self._in_keys, *root_flags}, key=str)
+
     def _broadcast_flags(self, tensordict: TensorDictBase) -> TensorDictBase:
         return broadcast_root_flags(
             tensordict,
             self.tensor_keys.reward,
-            {self.tensor_keys.done: "done", self.tensor_keys.terminated: "terminated"},
+            dict(zip((self.tensor_keys.done, self.tensor_keys.terminated), _ROOT_FLAGS)),
         )
 
     def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
@@ -140,6 +149,7 @@ class CDCLoss(DDPGLoss):
             loss = loss + self.action_penalty * square
         return loss, {"action_preactivation_sq": square.detach()}
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         tensordict = self._broadcast_flags(tensordict)
         # The actor is differentiated through its exploratory form (Gumbel-softmax for discrete
