@@ -15,7 +15,8 @@ from typing import Any
 
 import torch
 
-from torchrl_cdc.training.cli import output_file
+from torchrl_cdc.training.checkpoint import replaced_atomically
+from torchrl_cdc.training.cli import output_file, run_directory
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -69,7 +70,8 @@ def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
         "machine": machine(),
         **payload,
     }
-    path.write_text(json.dumps(payload, indent=2) + "\n")
+    with replaced_atomically(path) as tmp:
+        tmp.write_text(json.dumps(payload, indent=2) + "\n")
     return path
 
 
@@ -97,7 +99,7 @@ def per_run_report(
     parser = argparse.ArgumentParser(
         description=description, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    parser.add_argument("run_dirs", type=run_directory, nargs="+", metavar="RUN_DIR")
     parser.add_argument("--episodes", type=int, default=episodes)
     parser.add_argument("--out", type=json_path, default=RESULTS / out_name)
     args = parser.parse_args(argv)
@@ -112,6 +114,7 @@ def per_run_report(
     path = write_result(
         args.out.resolve(), {"command": run_command, "episodes": args.episodes, "runs": rows}
     )
-    path.with_suffix(".md").write_text(f"{header}\n\n    {run_command}\n\n{table(rows)}")
+    with replaced_atomically(path.with_suffix(".md")) as tmp:
+        tmp.write_text(f"{header}\n\n    {run_command}\n\n{table(rows)}")
     print(f"wrote {path} and {path.with_suffix('.md')}")
     return rows

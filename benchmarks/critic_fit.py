@@ -30,6 +30,7 @@ from torchrl_cdc.analysis.critic_fit import collect_values, compare_critic_shape
 from torchrl_cdc.envs import make_env  # noqa: E402
 from torchrl_cdc.keys import AGENTS  # noqa: E402
 from torchrl_cdc.pretrained import load_pretrained  # noqa: E402
+from torchrl_cdc.training.cli import positive_int  # noqa: E402
 
 GAMMA = 0.95  # the paper's discount
 NOISE = 0.3  # the training exploration noise
@@ -74,8 +75,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--envs", type=int, default=400)
-    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--envs", type=positive_int, default=400)
+    parser.add_argument("--steps", type=positive_int, default=1500)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--data-seed", type=int, default=12_345)
     parser.add_argument("--out", type=json_path, default=RESULTS / "critic_fit.json")

@@ -155,7 +155,7 @@ def main() -> None:
         "assignment_1024_problems": assignment,
         "wall_s": round(time.perf_counter() - started, 1),
     }
-    write_result(args.output, payload)
+    path = write_result(args.output, payload)
     for path, per_path in envs.items():
         for size, per_size in per_path.items():
             for name, entry in per_size.items():
@@ -164,7 +164,7 @@ def main() -> None:
                     f"{entry['env_steps_per_s_median']:>9d} env steps/s"
                     f"  ratio {entry['ratio_to_simple_spread']:.2f}"
                 )
-    print(f"worst ratio {worst:.2f} (target {TARGET_RATIO}); wrote {args.output}")
+    print(f"worst ratio {worst:.2f} (target {TARGET_RATIO}); wrote {path}")
 
 
 if __name__ == "__main__":

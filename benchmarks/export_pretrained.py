@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -27,6 +28,9 @@ from relative_paths import relative  # noqa: E402
 def export(run_dir: Path, name: str, force: bool = False) -> Path:
     if not (run_dir / "eval.json").is_file():
         raise FileNotFoundError(f"{run_dir} has no eval.json: only a finished run can be shipped")
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
+        # A path would land outside the package's list of shipped policies.
+        raise ValueError(f"name must be a plain folder name such as formation_N4, got {name!r}")
     report = json.loads((run_dir / "eval.json").read_text())
     folder = PRETRAINED_DIR / name
     if folder.exists() and not force:
@@ -47,7 +51,7 @@ def main() -> None:
     args = parser.parse_args()
     try:
         folder = export(args.run_dir, args.name, force=args.force)
-    except (FileExistsError, FileNotFoundError) as error:
+    except (FileExistsError, FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     print(f"wrote {folder}")
 

@@ -273,7 +273,7 @@ def write(results: dict, args: argparse.Namespace, load_at_start: tuple) -> None
             "results": results,
         },
     )
-    print(f"wrote {path.relative_to(ROOT)}")
+    print(f"wrote {path}")
 
 
 def main() -> None:

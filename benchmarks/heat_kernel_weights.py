@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import write_result  # noqa: E402
 
 from torchrl_cdc.modules import default_times, stable_heat_kernel  # noqa: E402
+from torchrl_cdc.training.cli import positive_int  # noqa: E402
 
 
 def random_strengths(n_agents: int, graphs: int, scale: float, seed: int) -> torch.Tensor:
@@ -63,10 +64,12 @@ def main() -> None:
     parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
     parser.add_argument("--steps", type=float, nargs="+", default=[0.01, 0.05, 0.2, 1.0])
     parser.add_argument("--deltas", type=float, nargs="+", default=[0.05])
-    parser.add_argument("--graphs", type=int, default=1000)
+    parser.add_argument("--graphs", type=positive_int, default=1000)
     parser.add_argument("--scale", type=float, default=1.0, help="std of the sigmoid logits")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    if min(args.n_agents) < 2:
+        parser.error(f"--n-agents: a graph needs at least 2 agents, got {min(args.n_agents)}")
     rows = []
     for n_agents in args.n_agents:
         strength = random_strengths(n_agents, args.graphs, args.scale, args.seed)

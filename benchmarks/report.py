@@ -18,14 +18,17 @@ the starting commit (the run's ``config.json``) is the code a fresh run loaded.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import shlex
 import statistics
+import sys
 from collections import defaultdict
 from pathlib import Path
 
 from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
+from torchrl_cdc.training.checkpoint import replaced_atomically
 from torchrl_cdc.training.loggers import read_curves
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -517,7 +520,8 @@ def results_page(record: dict) -> str:
 
 
 def write_page(name: str, lines: list[str]) -> None:
-    (RESULTS / name).write_text("\n".join(lines).rstrip("\n") + "\n")
+    with replaced_atomically(RESULTS / name) as tmp:
+        tmp.write_text("\n".join(lines).rstrip("\n") + "\n")
 
 
 def row_command(runs: list[dict]) -> str:
@@ -592,7 +596,12 @@ def task_section(
     return lines + [""]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    # No options: the parser answers --help and refuses stray arguments instead of rewriting
+    # the pages regardless.
+    argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    ).parse_args([] if argv is None else argv)
     records = load_records()
     pages: dict[str, dict[tuple[str, int], dict[str, list[dict]]]] = {
         page: defaultdict(lambda: defaultdict(list))
@@ -626,4 +635,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -29,6 +29,8 @@ import compare  # noqa: E402
 from common import RESULTS, write_result  # noqa: E402
 from plateau_escape import escape_frame  # noqa: E402
 
+from torchrl_cdc.training.checkpoint import replaced_atomically  # noqa: E402
+from torchrl_cdc.training.cli import positive_int  # noqa: E402
 from torchrl_cdc.training.loggers import read_curves  # noqa: E402
 
 CANDIDATES: dict[str, tuple[str, str]] = {
@@ -255,14 +257,14 @@ def _fmt_frames(values: list) -> str:
     return ", ".join("never" if v is None else f"{v / 1e6:.1f}M" for v in values)
 
 
-def markdown(rows: list[dict]) -> str:
+def markdown(rows: list[dict], seeds: tuple[int, ...] = SCREEN_SEEDS) -> str:
     lines = [
         "# Learning-efficiency screen (Formation and Line, N = 4)",
         "",
         f"Written by `python benchmarks/screen.py`. Greedy evaluation reward (mean over seeds, "
         f"then each seed) at 1M and 1.5M frames, the first evaluation above "
         f"{PLATEAU_THRESHOLD['formation']} (plateau escape) and the success of the 1.5M "
-        f"evaluation (50 episodes). Seeds {list(SCREEN_SEEDS)}; each "
+        f"evaluation (50 episodes). Seeds {list(seeds)}; each "
         "row but `cdc-paper-shapes` changes one thing from the defaults (`cdc`) or from the "
         "earlier defaults its `change` names. Why the "
         "failing runs miss success (shape or spacing): [shortfall.md](shortfall.md).",
@@ -315,14 +317,22 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--run", action="store_true", help="train the missing runs first")
-    parser.add_argument(
-        "--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES)
-    )
-    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    run_only = parser.add_argument_group("what --run trains (the report covers every candidate)")
+    run_only.add_argument("--candidates", nargs="+", choices=list(CANDIDATES))
+    run_only.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS))
+    run_only.add_argument("--jobs", type=positive_int)
+    run_only.add_argument("--runs-dir", type=Path)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SCREEN_SEEDS))
-    parser.add_argument("--jobs", type=int, default=1)
-    parser.add_argument("--runs-dir", type=Path, default=compare.ROOT / "runs" / "compare")
     args = parser.parse_args()
+    given = [
+        name for name in ("candidates", "scenarios", "jobs", "runs_dir") if getattr(args, name)
+    ]
+    if given and not args.run:
+        parser.error(f"--{given[0].replace('_', '-')} chooses what --run trains; add --run")
+    args.candidates = args.candidates or list(CANDIDATES)
+    args.scenarios = args.scenarios or list(SCENARIOS)
+    args.jobs = args.jobs or 1
+    args.runs_dir = args.runs_dir or compare.ROOT / "runs" / "compare"
     if args.run:
         done = compare.recorded() | {
             compare.run_name(record["variant"], record["scenario"], N_AGENTS, record["seed"])
@@ -340,9 +350,11 @@ def main() -> None:
         if failed:
             print(f"{len(failed)} runs failed: {', '.join(failed)}")
     rows = screen_rows(screen_records(), tuple(args.seeds))
-    (RESULTS / "screen.md").write_text(markdown(rows))
+    page = markdown(rows, tuple(args.seeds))
+    with replaced_atomically(RESULTS / "screen.md") as tmp:
+        tmp.write_text(page)
     path = write_result("screen.json", {"frames": SCREEN_FRAMES, "rows": rows})
-    print(markdown(rows))
+    print(page)
     print(f"wrote {path} and {RESULTS / 'screen.md'}")
 
 

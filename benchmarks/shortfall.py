@@ -48,7 +48,7 @@ def table(rows: list[dict]) -> str:
 
 
 def shortfall_row(run_dir: Path, episodes: int) -> dict:
-    rollout, loaded = rollout_run(run_dir, episodes=episodes)
+    rollout, loaded = rollout_run(run_dir, episodes=episodes, graph=False)
     if rollout.scenario not in SHAPED_TASKS:
         raise ValueError(f"a {rollout.scenario} run; shortfall covers {SHAPED_TASKS}")
     row = {"run": run_dir.name, "scenario": rollout.scenario, "frames": loaded.checkpoint_frames}

@@ -33,6 +33,7 @@ from torchrl_cdc.analysis.transfer import (  # noqa: E402
     team_size_transfer,
     transfer_table_markdown,
 )
+from torchrl_cdc.training.cli import run_directory  # noqa: E402
 from torchrl_cdc.training.trainer import code_version  # noqa: E402
 
 
@@ -40,7 +41,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    parser.add_argument("run_dirs", type=run_directory, nargs="+", metavar="RUN_DIR")
     parser.add_argument(
         "--team-sizes",
         type=int,

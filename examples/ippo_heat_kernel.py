@@ -31,6 +31,7 @@ from torchrl_cdc.envs import make_env
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import GraphBuilder, HeatKernelAttention
 from torchrl_cdc.modules.policy_head import per_agent_bounds
+from torchrl_cdc.training.cli import positive_int
 
 MESSAGE_DIM = 64
 
@@ -120,12 +121,15 @@ def train(
 
 def main(argv: list[str] | None = None) -> list[dict[str, float]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=60_000)
+    parser.add_argument("--frames", type=positive_int, default=60_000)
     parser.add_argument("--n-agents", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--num-envs", type=int, default=32)
+    parser.add_argument("--num-envs", type=positive_int, default=32)
     args = parser.parse_args(argv)
-    return train(args.frames, args.n_agents, args.seed, args.num_envs)
+    try:
+        return train(args.frames, args.n_agents, args.seed, args.num_envs)
+    except ValueError as error:  # the task's own checks (e.g. too few agents)
+        parser.error(str(error))
 
 
 if __name__ == "__main__":

@@ -160,8 +160,11 @@ def test_analyse_communication_outputs(runs, tmp_path):
 def test_analyse_communication_refuses_bad_settings_before_writing(runs, tmp_path, capsys):
     script = load_script("examples/analyse_communication.py")
     (tmp_path / "a_file").write_text("")
+    (tmp_path / "mine" / "frames").mkdir(parents=True)
+    (tmp_path / "mine" / "frames" / "frame_001.png").write_text("the user's own")
     for argv, says in (
         ([str(tmp_path / "typo")], "no config.json"),
+        ([str(runs["formation"]), "--out", str(tmp_path / "mine")], "no earlier analysis"),
         ([str(runs["formation"]), "--out", str(tmp_path / "a_file")], "is a file, not a folder"),
         ([str(runs["formation"]), "--fps", "0"], "fps must be positive"),
         ([str(runs["formation"]), "--frames", "-3"], "n_frames must be >= 0"),
@@ -169,7 +172,11 @@ def test_analyse_communication_refuses_bad_settings_before_writing(runs, tmp_pat
         with pytest.raises(SystemExit):
             script.main([*argv, "--episodes", "2", "--max-steps", "3"])
         assert says in capsys.readouterr().err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+    with pytest.raises(SystemExit):
+        script.main([str(runs["formation"]), "--episodes", "0", "--max-steps", "3"])
+    assert "episodes must be a positive int, got 0" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "mine"]
+    assert (tmp_path / "mine" / "frames" / "frame_001.png").read_text() == "the user's own"
     assert not (runs["formation"] / "analysis").exists()
 
 
@@ -284,6 +291,13 @@ def test_report_scripts_refuse_a_markdown_out_and_a_missing_run(
     with pytest.raises(SystemExit):
         script.main([str(tmp_path / "typo"), "--out", str(tmp_path / "r.json")])
     assert "typo" in capsys.readouterr().err
+    # Late in the list too: refused before the first run is measured.
+    with pytest.raises(SystemExit):
+        script.main(
+            [str(runs["formation"]), str(tmp_path / "typo"), "--out", str(tmp_path / "r.json")]
+        )
+    printed = capsys.readouterr()
+    assert "typo has no config.json" in printed.err and printed.out == ""
     assert not list(tmp_path.iterdir())
 
 
@@ -364,7 +378,7 @@ def test_team_size_transfer_defaults_follow_the_trained_size(runs, tmp_path, mon
     class FirstSize(Exception):
         """Stops the transfer at its first rollout, whose team size is all this test needs."""
 
-    def first_rollout(run_dir, *, episodes, n_agents, checkpoint, seed):
+    def first_rollout(run_dir, *, episodes, n_agents, checkpoint, seed, graph):
         raise FirstSize(n_agents)
 
     monkeypatch.setattr(transfer, "rollout_run", first_rollout)

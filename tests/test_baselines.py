@@ -233,3 +233,12 @@ def test_baseline_episode_draws_without_a_graph(tmp_path):
     load_script("examples/evaluate.py").main([str(out), "--episodes", "2", "--gif", str(gif)])
     with Image.open(gif) as image:
         assert image.n_frames == 50
+    # The analyses that read positions only take baselines too.
+    from torchrl_cdc.analysis.transfer import team_size_transfer
+
+    report = team_size_transfer(out, [3], episodes=2)
+    assert report["algorithm"] == "maddpg" and report["results"][0]["n_agents"] == 3
+    (row,) = load_script("benchmarks/shortfall.py").main(
+        [str(out), "--episodes", "2", "--out", str(tmp_path / "shortfall.json")]
+    )
+    assert row["run"] == "maddpg" and 0 <= row["agents_at_target"] <= 1

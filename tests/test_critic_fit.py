@@ -41,3 +41,14 @@ def test_every_shape_learns_a_value_that_is_a_sum_over_agents():
     assert set(errors) == set(CRITIC_SHAPES)
     for shape, per_step in errors.items():
         assert per_step[300][0] < 0.5 * per_step[1][0], shape
+
+
+def test_script_refuses_counts_below_one_before_collecting(monkeypatch, capsys):
+    from scripts import load_script
+
+    script = load_script("benchmarks/critic_fit.py")
+    monkeypatch.setattr(script, "datasets", lambda *args: pytest.fail("collected data"))
+    for flags in (["--steps", "0"], ["--envs", "-1"]):
+        with pytest.raises(SystemExit):
+            script.main(flags)
+        assert "must be at least 1" in capsys.readouterr().err

@@ -29,6 +29,10 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
     with pytest.raises(FileExistsError, match="--force replaces it"):
         exporter.export(run, "tiny_formation")
     assert exporter.export(run, "tiny_formation", force=True) == folder
+    for bad_name in ("../outside", "pretrained/nested", str(tmp_path / "abs"), ""):
+        with pytest.raises(ValueError, match="plain folder name"):
+            exporter.export(run, bad_name)
+    assert not (tmp_path / "outside").exists() and not (tmp_path / "abs").exists()
     assert pretrained.available() == ["tiny_formation"]
     state = load_checkpoint(folder / "checkpoints" / "best.pt")
     assert set(state) == {"policy", "frames_done"}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import torch
 from scripts import load_script
 from test_plateau_escape import write_curves
@@ -283,3 +284,14 @@ def test_heat_kernel_against_the_global_average_at_ten_agents(tmp_path):
 def test_the_committed_results_page_fits_200_lines():
     page = ROOT / "benchmarks" / "results" / "README.md"
     assert len(page.read_text().splitlines()) <= 200
+
+
+def test_report_refuses_arguments_instead_of_rewriting_the_pages(tmp_path, capsys):
+    report = load_report(tmp_path)
+    with pytest.raises(SystemExit):
+        report.main(["--help"])
+    assert "runs.jsonl" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        report.main(["--out", "elsewhere.md"])
+    assert "unrecognized arguments: --out" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

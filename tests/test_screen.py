@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,3 +48,23 @@ def test_screen_rows_read_rewards_and_escape_per_seed(tmp_path):
         line for line in table.splitlines() if line.startswith("Not run yet on formation")
     ]
     assert "`cdc-discrete`" in not_run  # listed as not run
+
+
+def test_screen_report_names_the_seeds_it_shows_and_refuses_run_options_without_run(
+    tmp_path, monkeypatch, capsys
+):
+    screen = load_screen()
+    fast = write_curves(tmp_path / "a", {1_000_000: -10.0, 1_500_000: -5.0})
+    record = {"variant": "cdc", "scenario": "formation", "n_agents": 4, "seed": 2}
+    rows = screen.screen_rows([(record, fast)], (2,))
+    assert "Seeds [2]; each" in screen.markdown(rows, (2,))
+
+    def reached_the_report():
+        raise AssertionError("the report was rewritten")
+
+    monkeypatch.setattr(screen, "screen_records", reached_the_report)
+    for flags in (["--candidates", "cdc"], ["--jobs", "2"]):
+        monkeypatch.setattr("sys.argv", ["screen.py", *flags])
+        with pytest.raises(SystemExit):
+            screen.main()
+        assert "chooses what --run trains; add --run" in capsys.readouterr().err

@@ -71,6 +71,8 @@ def analyse_communication(
     """
     run_dir = Path(run_dir)
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "analysis"
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     if not 0 <= episode < episodes:
         raise ValueError(f"episode must be in [0, {episodes}), got {episode}")
     if n_frames is not None and n_frames < 0:
@@ -79,6 +81,13 @@ def analyse_communication(
         raise ValueError(f"fps must be positive, got {fps}")
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir} is a file, not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / "graph.json").is_file():
+        # An earlier analysis is redrawn in place (its stale frames removed); anything else
+        # in the folder is the user's, and stays untouched.
+        raise ValueError(
+            f"{out_dir} holds files but no earlier analysis (graph.json): "
+            "pick an empty or new folder"
+        )
     rollout, loaded = rollout_run(
         run_dir,
         episodes=episodes,

@@ -97,7 +97,12 @@ def team_size_transfer(
     results, loaded = [], None
     for n_agents in team_sizes:
         rollout, loaded = rollout_run(
-            run_dir, episodes=episodes, n_agents=int(n_agents), checkpoint=checkpoint, seed=seed
+            run_dir,
+            episodes=episodes,
+            n_agents=int(n_agents),
+            checkpoint=checkpoint,
+            seed=seed,
+            graph=False,
         )
         values = episode_transfer_metrics(rollout)
         row: dict[str, Any] = {

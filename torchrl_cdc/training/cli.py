@@ -68,6 +68,28 @@ def output_file(suffix: str):
     return parse
 
 
+def positive_int(text: str) -> int:
+    """An argparse type for a count, refused below 1 before any work starts."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def run_directory(text: str) -> Path:
+    """An argparse type for a saved run: its ``config.json`` must load, so that a mistyped
+    folder late in a list is refused before the work on the others, not after."""
+    path = Path(text)
+    try:
+        load_run_configs(path)
+    except (ValueError, FileNotFoundError) as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return path
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
