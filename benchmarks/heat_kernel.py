@@ -56,6 +56,7 @@ from torchrl_cdc.modules.heat_kernel import (  # noqa: E402
     _stable_selection,
     default_times,
 )
+from torchrl_cdc.training.cli import run_directory  # noqa: E402
 
 TARGET_MS = {4: 10.0, 10: 40.0}
 TARGET_SPEEDUP = 100.0
@@ -147,7 +148,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--graphs-from",
-        type=Path,
+        type=run_directory,
         nargs="+",
         metavar="RUN",
         help="time on the strengths of these trained runs' policies instead of random graphs",

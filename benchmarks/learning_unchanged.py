@@ -85,7 +85,10 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1_000_000)
     parser.add_argument("--output", default="learning_unchanged.json")
     args = parser.parse_args()
-    result = compare(args.candidate, args.reference, args.frames, RESULTS / "runs")
+    try:
+        result = compare(args.candidate, args.reference, args.frames, RESULTS / "runs")
+    except (ValueError, FileNotFoundError) as error:
+        parser.error(str(error))
     path = write_result(args.output, result)
     verdict = "within" if result["within_seed_noise"] else "outside"
     print(

@@ -80,6 +80,15 @@ def main() -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", help="time these instead")
     parser.add_argument("--run", type=Path, help="profile this trained run's update instead")
     args = parser.parse_args()
+    # Refused rather than dropped: each would silently not apply to what is timed and written.
+    if args.precision != "float32" and (args.run or args.batch_sizes):
+        parser.error("--precision applies to the default profile only, not --run or --batch-sizes")
+    if args.run:
+        for flag, dest in (("--batch-sizes", "batch_sizes"), ("--n-agents", "n_agents")):
+            if getattr(args, dest) not in (None, parser.get_default(dest)):
+                parser.error(f"--run profiles the run's own team size and batch: drop {flag}")
+        if args.scenario != parser.get_default("scenario"):
+            parser.error("--run profiles the run's own task: drop --scenario")
     if args.run:
         profile_trained(args.run, args.updates, args.top)
         return

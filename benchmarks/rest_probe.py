@@ -23,7 +23,8 @@ LAST_COLUMNS = ("speed_at_end",)
 
 
 def table(rows: list[dict]) -> str:
-    steps = sorted(rows[0]["drift"], key=int) if rows else []
+    # Every run's steps: runs with other horizons are drifted to other last steps.
+    steps = sorted({step for row in rows for step in row["drift"]}, key=int)
     drift_columns = [f"distance / success after {step}" for step in steps]
     lines = [
         "| run | frames | " + " | ".join([*COLUMNS, *drift_columns, *LAST_COLUMNS]) + " |",
@@ -32,8 +33,8 @@ def table(rows: list[dict]) -> str:
     for row in rows:
         values = [f"{row[column]:.3f}" for column in COLUMNS]
         values += [
-            f"{row['drift'][step]['matched_distance']:.3f} / {row['drift'][step]['success']:.2f}"
-            for step in steps
+            f"{drift['matched_distance']:.3f} / {drift['success']:.2f}" if drift else "–"
+            for drift in (row["drift"].get(step) for step in steps)
         ]
         values += [f"{row[column]:.3f}" for column in LAST_COLUMNS]
         lines.append(f"| `{row['run']}` | {row['frames']:,} | " + " | ".join(values) + " |")

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from torchrl_cdc.pretrained import available, pretrained_run_dir
+from torchrl_cdc.training.checkpoint import save_json
 from torchrl_cdc.training.cli import output_file
 from torchrl_cdc.training.evaluation import evaluate_run
 
@@ -40,6 +41,11 @@ def main(argv: list[str] | None = None) -> dict:
         return {}
     if (args.run_dir is None) == (args.pretrained is None):
         parser.error("give a run directory or --pretrained NAME (not both)")
+    if args.json is not None and (args.json.parent / "config.json").is_file():
+        if args.json.name in ("eval.json", "config.json"):
+            parser.error(
+                f"--json {args.json} would replace the run's own record; pick another file"
+            )
     if args.gif and importlib.util.find_spec("matplotlib") is None:
         parser.error("--gif needs matplotlib: pip install 'torchrl-cdc[plot]'")
     try:
@@ -60,7 +66,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{args.pretrained or run_dir}: {result['episodes']} greedy episodes: {summary}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text)
+        save_json(args.json, result)
     if args.gif:
         # The analysis layer draws with matplotlib (the ``plot`` extra); evaluation does not.
         from torchrl_cdc.analysis import rollout_run

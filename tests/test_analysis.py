@@ -368,6 +368,11 @@ def test_rest_probe_starts_at_the_optimum(runs, tmp_path):
     assert sorted(row["drift"]) == [1, 5, 10, 25, 49]
     assert row["speed_at_end"] >= 0
     assert json.loads(out.read_text())["runs"][0]["run"] == row["run"]
+    # A run with a longer horizon drifts to a later last step: both fit one table.
+    longer = {**row, "run": "longer", "drift": {**row["drift"], 99: row["drift"][49]}}
+    lines = script.table([row, longer]).splitlines()
+    assert "after 49 | distance / success after 99 |" in lines[0]
+    assert lines[2].count("–") == 1 and "–" not in lines[3]
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])
 

@@ -63,10 +63,12 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
         ("--gif", tmp_path / "episode.txt", "must name a .gif file"),
         ("--gif", tmp_path / "a_file" / "episode.gif", "is a file, not a folder"),
         ("--json", tmp_path, "must name a .json file"),
+        ("--json", run / "eval.json", "would replace the run's own record"),
     ):
         with pytest.raises(SystemExit):
             evaluate.main(["--pretrained", "tiny_formation", flag, str(bad)])
         assert says in capsys.readouterr().err
+    assert json.loads((run / "eval.json").read_text())["algorithm"] == "cdc"
     # Evaluation needs no matplotlib; a GIF does, and is refused up front without it.
     real_find_spec = evaluate.importlib.util.find_spec
     monkeypatch.setattr(

@@ -40,3 +40,18 @@ def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
     assert strength.shape == (16, 4, 4)
     latest = bench.latest_stable_index(strength)
     assert 0 <= latest["median"] <= latest["max"] < 300
+
+
+def test_profile_update_refuses_flags_it_would_ignore(monkeypatch, capsys):
+    profiler = load_script("benchmarks/profile_update.py")
+    for argv, says in (
+        (["--run", "r", "--precision", "bfloat16"], "--precision applies to the default profile"),
+        (["--batch-sizes", "8", "--precision", "bfloat16"], "not --run or --batch-sizes"),
+        (["--run", "r", "--n-agents", "4"], "drop --n-agents"),
+        (["--run", "r", "--batch-sizes", "8"], "drop --batch-sizes"),
+        (["--run", "r", "--scenario", "line"], "drop --scenario"),
+    ):
+        monkeypatch.setattr("sys.argv", ["profile_update.py", *argv])
+        with pytest.raises(SystemExit):
+            profiler.main()
+        assert says in capsys.readouterr().err
