@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -207,6 +208,7 @@ def test_existing_run_is_not_overwritten(tmp_path):
         (["--precision", "float16"], "precision"),
         (["--hidden-sizes", "64,x"], "comma-separated"),
         (["--resume", "/nonexistent/run"], "config.json"),
+        (["--collector", "multisync", "--collector-workers", "3"], "multiple of collector_workers"),
     ],
 )
 def test_bad_flags_give_clear_errors(tmp_path, capsys, flags, message):
@@ -214,6 +216,24 @@ def test_bad_flags_give_clear_errors(tmp_path, capsys, flags, message):
         cli.main(["cdc"], "test", tiny(tmp_path / "bad", *flags))
     assert raised.value.code == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["wandb", "tensorboard"])
+def test_a_missing_logger_package_is_refused_before_the_run_folder(
+    tmp_path, capsys, monkeypatch, kind
+):
+    from torchrl_cdc.training import loggers
+
+    real_find_spec = loggers.importlib.util.find_spec
+    monkeypatch.setattr(
+        loggers.importlib.util,
+        "find_spec",
+        lambda name, *args: None if name == kind else real_find_spec(name, *args),
+    )
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", tiny(tmp_path / "run", "--logger", kind))
+    assert f"--logger {kind} needs {kind}" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="wandb not installed")
@@ -522,3 +542,87 @@ def test_every_evaluated_policy_is_kept_and_can_be_evaluated_again(tmp_path, cap
     quiet = tmp_path / "without"
     cli.main(["cdc"], "test", tiny(quiet, "--eval-every", "1500", "--no-keep-eval-policies"))
     assert not list((quiet / "checkpoints").glob("policy_*.pt"))
+
+
+class _Stop(Exception):
+    """Ends a resumed run right after the trainer restored its state."""
+
+
+@pytest.mark.parametrize("killed", ["before_last_pt", "before_promotion"])
+def test_a_new_best_belongs_to_the_last_pt_that_counts_it(tmp_path, monkeypatch, killed):
+    """Killed between an evaluation's new best and the checkpoints, best.pt stays the best of
+    the state a resume restores (the old order wrote best.pt first, so a kill in the slow
+    last.pt save left a best policy from frames the resumed run trains again)."""
+    from torchrl_cdc.training import trainer as trainer_module
+
+    real_evaluate, calls = trainer_module.evaluate, iter(range(100))
+
+    def improving(policy, env, episodes):  # every evaluation is a new best
+        return {**real_evaluate(policy, env, episodes), "reward": {"mean": next(calls), "std": 0}}
+
+    monkeypatch.setattr(trainer_module, "evaluate", improving)
+    Trainer, real_save, real_replace = (
+        trainer_module.Trainer,
+        trainer_module.Trainer._save,
+        os.replace,
+    )
+
+    def dying_save(self, name, with_buffer=True):
+        if killed == "before_last_pt" and name == "last.pt" and self.frames_done >= 2_000:
+            raise KeyboardInterrupt
+        return real_save(self, name, with_buffer)
+
+    def dying_replace(source, target):
+        if killed == "before_promotion" and str(source).endswith("best.pt.pending"):
+            if load_checkpoint(source)["frames_done"] >= 2_000:
+                raise KeyboardInterrupt
+        return real_replace(source, target)
+
+    monkeypatch.setattr(Trainer, "_save", dying_save)
+    monkeypatch.setattr(trainer_module.os, "replace", dying_replace)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
+    assert load_checkpoint(out / "checkpoints" / "best.pt.pending")["frames_done"] == 2_000
+    monkeypatch.setattr(Trainer, "_save", real_save)
+    monkeypatch.setattr(trainer_module.os, "replace", real_replace)
+
+    def stop(self, remaining):
+        raise _Stop
+
+    monkeypatch.setattr(Trainer, "_collect_and_learn", stop)
+    with pytest.raises(_Stop):
+        cli.main(["cdc"], "test", ["--resume", str(out)])
+    last = load_checkpoint(out / "checkpoints" / "last.pt")
+    best = load_checkpoint(out / "checkpoints" / "best.pt")
+    assert (
+        best["frames_done"]
+        == last["best_frames"]
+        == (1_000 if killed == "before_last_pt" else 2_000)
+    )
+    assert not (out / "checkpoints" / "best.pt.pending").exists()
+
+
+def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(tmp_path, monkeypatch):
+    """The first Ctrl-C lets the batch finish (a state saved mid-update would resume into
+    another run); the saved frame count is a whole number of batches."""
+    import signal
+
+    from torchrl_cdc.algorithms.cdc import CDCRecipe
+
+    original_learn = CDCRecipe.learn
+
+    def interrupted_learn(self, batch):
+        info = original_learn(self, batch)
+        if self.frames_seen >= 1_500:  # after the update, before the trainer counts its frames
+            signal.raise_signal(signal.SIGINT)
+        return info
+
+    monkeypatch.setattr(CDCRecipe, "learn", interrupted_learn)
+    handler_before = signal.getsignal(signal.SIGINT)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
+    last = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert last["frames_done"] == last["recipe"]["counters"]["frames_seen"] >= 1_500
+    assert signal.getsignal(signal.SIGINT) is handler_before

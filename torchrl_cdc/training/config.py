@@ -144,6 +144,13 @@ class TrainConfig:
             )
         if self.collector_workers <= 0:
             raise ValueError("collector_workers must be positive")
+        if self.collector == "multisync" and self.num_envs % self.collector_workers:
+            # Each worker steps num_envs // workers envs: the rest would silently not run, and
+            # the batches would no longer hold num_envs x steps_per_batch frames.
+            raise ValueError(
+                f"num_envs ({self.num_envs}) must be a multiple of collector_workers "
+                f"({self.collector_workers}) with the multisync collector"
+            )
         if self.max_steps is not None and self.max_steps <= 0:
             raise ValueError("max_steps must be positive")
 

@@ -11,6 +11,7 @@ edited: the resumed process logs into a new (offline) wandb run.
 from __future__ import annotations
 
 import csv
+import importlib.util
 import os
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,16 @@ from typing import Any
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
 from torchrl_cdc.training.checkpoint import replaced_atomically
+
+_BACKENDS = {"tensorboard": "tensorboard", "wandb": "wandb"}
+
+
+def check_logger_available(kind: str) -> None:
+    """Raise a ValueError with the install hint if ``kind``'s package is missing, so a run
+    can refuse it before creating its folder."""
+    module = _BACKENDS.get(kind)
+    if module is not None and importlib.util.find_spec(module) is None:
+        raise ValueError(f"--logger {kind} needs {module}: pip install 'torchrl-cdc[logging]'")
 
 
 def make_logger(
@@ -32,15 +43,10 @@ def make_logger(
         return None
     if kind == "csv":
         return CSVLogger(exp_name=exp_name, log_dir=str(out_dir / "logs"))
+    check_logger_available(kind)
     if kind == "tensorboard":
         return ResumableTensorboardLogger(exp_name, str(out_dir / "logs"), resume_step)
     if kind == "wandb":
-        try:
-            import wandb  # noqa: F401
-        except ImportError as error:
-            raise ValueError(
-                "--logger wandb needs wandb: pip install 'torchrl-cdc[logging]'"
-            ) from error
         from torchrl.record.loggers import WandbLogger
 
         offline = os.environ.get("WANDB_MODE", "offline") != "online"

@@ -28,10 +28,14 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
+import signal
 import subprocess
+import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +62,12 @@ from torchrl_cdc.training.checkpoint import (
     set_rng_state,
 )
 from torchrl_cdc.training.config import TrainConfig, update_autocast, usable_device
-from torchrl_cdc.training.loggers import CurveWriter, make_logger, truncate_logs
+from torchrl_cdc.training.loggers import (
+    CurveWriter,
+    check_logger_available,
+    make_logger,
+    truncate_logs,
+)
 from torchrl_cdc.training.plotting import plot_learning_curve
 
 RecipeFactory = Callable[[EnvBase], Recipe]
@@ -68,6 +77,8 @@ logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 # Where runs checkpointed before the buffer moved into last.pt kept it.
 _LEGACY_BUFFER = "replay_buffer.pt"
+# A new best policy waits here until the last.pt that counts it is written (see _save).
+_PENDING_BEST = "best.pt.pending"
 
 # What a run writes into its folder; a new run refuses a folder holding any of them.
 _RUN_FILES = (
@@ -145,13 +156,16 @@ class Trainer:
         self.env = self._make_env(config.num_envs, config.seed)
         self.eval_env = self._make_env(config.eval_episodes, config.seed + 10_000)
         self.recipe = recipe_factory(self.env)
-        # Only once the task and the recipe are built, so that bad settings leave no folders.
+        check_logger_available(config.logger)
+        # Only once the task, the recipe and the logger's package are checked, so that bad
+        # settings leave no folders.
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         self.config = config = config.with_recipe_defaults(self.recipe.train_defaults)
         self.primary_metric = PRIMARY_METRIC.get(config.scenario, "reward")
 
         self.frames_done = 0
         self.best_eval_reward = -math.inf
+        self.best_frames: int | None = None
         self.next_eval = config.eval_every
         self.train_seconds = 0.0
         self._last_save = time.monotonic()
@@ -200,6 +214,7 @@ class Trainer:
             "training it from the start with its saved configuration"
         )
         truncate_logs(self.out_dir, 0)
+        (self.checkpoint_dir / _PENDING_BEST).unlink(missing_ok=True)
         return False
 
     def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
@@ -260,35 +275,66 @@ class Trainer:
         progress = self._progress_bar()
         window_start, window_frames = time.perf_counter(), 0
         try:
-            batch_start = time.perf_counter()
-            for batch in collector:
-                frames = batch.numel()
-                info = self._learn(batch, collector)
-                self.frames_done += frames
-                window_frames += frames
-                self.train_seconds += time.perf_counter() - batch_start
-                episode_return = _finished_episode_return(batch)
-                if episode_return is not None:
-                    recent_returns.append(episode_return)
-                now = time.perf_counter()
-                last_batch = self.frames_done >= self.config.frames
-                if now - window_start > 5.0 or self.frames_done >= self.next_eval or last_batch:
-                    fps = window_frames / max(now - window_start, 1e-9)
-                    self._log_train_window(info, fps, recent_returns, progress)
-                    window_start, window_frames = now, 0
-                if progress is not None:
-                    progress.update(frames)
-                if self._evaluate_or_checkpoint():
-                    window_start, window_frames = time.perf_counter(), 0
+            with self._stop_at_batch_end() as stop:
                 batch_start = time.perf_counter()
-        except KeyboardInterrupt:
-            self._save("last.pt")
-            raise
+                for batch in collector:
+                    frames = batch.numel()
+                    info = self._learn(batch, collector)
+                    self.frames_done += frames
+                    window_frames += frames
+                    self.train_seconds += time.perf_counter() - batch_start
+                    episode_return = _finished_episode_return(batch)
+                    if episode_return is not None:
+                        recent_returns.append(episode_return)
+                    now = time.perf_counter()
+                    last_batch = self.frames_done >= self.config.frames
+                    due = self.frames_done >= self.next_eval
+                    if now - window_start > 5.0 or due or last_batch:
+                        fps = window_frames / max(now - window_start, 1e-9)
+                        self._log_train_window(info, fps, recent_returns, progress)
+                        window_start, window_frames = now, 0
+                    if progress is not None:
+                        progress.update(frames)
+                    if self._evaluate_or_checkpoint():
+                        window_start, window_frames = time.perf_counter(), 0
+                    if stop.is_set():
+                        # Between batches, where the saved state is the one an uninterrupted
+                        # run passes through.
+                        self._save("last.pt")
+                        raise KeyboardInterrupt
+                    batch_start = time.perf_counter()
         finally:
             collector.shutdown()
             if progress is not None:
                 progress.close()
         self._save("last.pt")
+
+    @contextmanager
+    def _stop_at_batch_end(self) -> Iterator[threading.Event]:
+        """Ctrl-C stops the run at the end of the current batch, after saving ``last.pt``; a
+        second Ctrl-C stops at once, leaving the last checkpoint as it was (a state saved in
+        the middle of an update would resume into another run)."""
+        stop = threading.Event()
+        if threading.current_thread() is not threading.main_thread():
+            yield stop  # signal handlers can only be installed from the main thread
+            return
+        previous = signal.getsignal(signal.SIGINT)
+
+        def request_stop(signum, frame) -> None:
+            if stop.is_set():
+                raise KeyboardInterrupt
+            stop.set()
+            print(
+                f"\nstopping after this batch and saving {self.checkpoint_dir / 'last.pt'} "
+                "(Ctrl-C again to stop now without saving)",
+                flush=True,
+            )
+
+        signal.signal(signal.SIGINT, request_stop)
+        try:
+            yield stop
+        finally:
+            signal.signal(signal.SIGINT, previous)
 
     def _progress_bar(self):
         if not self.config.progress_bar:
@@ -359,8 +405,8 @@ class Trainer:
             )
         reward = metrics["reward"]["mean"]
         if math.isfinite(reward) and reward > self.best_eval_reward:
-            self.best_eval_reward = metrics["reward"]["mean"]
-            self._save("best.pt", with_buffer=False)
+            self.best_eval_reward, self.best_frames = reward, self.frames_done
+            self._save(_PENDING_BEST, with_buffer=False)
         if self.on_eval is not None:
             self.on_eval(self.frames_done, metrics)
         return metrics
@@ -379,6 +425,7 @@ class Trainer:
             "policy": self.recipe.policy.state_dict(),
             "frames_done": self.frames_done,
             "best_eval_reward": self.best_eval_reward,
+            "best_frames": self.best_frames,
             "next_eval": self.next_eval,
             "train_seconds": self.train_seconds,
             "rng": rng_state(),
@@ -390,6 +437,11 @@ class Trainer:
             (self.checkpoint_dir / _LEGACY_BUFFER).unlink(missing_ok=True)
         if name == "last.pt":
             self._last_save = time.monotonic()
+            # best.pt changes only once last.pt counts it: killed between the two files, a
+            # resume keeps (or discards) the new best with the state it belongs to.
+            pending = self.checkpoint_dir / _PENDING_BEST
+            if pending.is_file():
+                os.replace(pending, self.checkpoint_dir / "best.pt")
 
     def _restore(self) -> None:
         # On the CPU: load_state_dict places each state where its parameters are, except
@@ -399,7 +451,16 @@ class Trainer:
         self.recipe.load_state_dict(state["recipe"])
         self.frames_done = int(state["frames_done"])
         self.best_eval_reward = float(state["best_eval_reward"])
+        self.best_frames = state.get("best_frames")
         self.next_eval = int(state["next_eval"])
+        pending = self.checkpoint_dir / _PENDING_BEST
+        if pending.is_file():
+            # Killed after an evaluation's new best and before its last.pt, or between last.pt
+            # and the promotion: only the second belongs to the restored state.
+            if load_checkpoint(pending)["frames_done"] == self.best_frames:
+                os.replace(pending, self.checkpoint_dir / "best.pt")
+            else:
+                pending.unlink()
         self.train_seconds = float(state["train_seconds"])
         set_rng_state(state["rng"])
         if isinstance(self.recipe, OffPolicyRecipe):
@@ -412,7 +473,9 @@ class Trainer:
     def _record_resume_changes(self) -> None:
         """A resume with a new ``frames`` extends the run, one with a new ``device`` moves it;
         config.json keeps the history of both."""
-        if self.frames_done > self.config.frames:
+        # The collector finishes the batch that crosses the budget, so a finished run can hold
+        # up to one batch more than --frames (IPPO's 6,000-frame batches: 2,502,000 of 2.5M).
+        if self.frames_done - self.config.frames >= self.config.frames_per_batch:
             raise ValueError(
                 f"--frames {self.config.frames:,} is below the {self.frames_done:,} frames "
                 f"{self.out_dir} has already trained"
