@@ -17,6 +17,8 @@ state, the replay buffer, the frame count and the RNG states, and stops at the s
 budget. Episodes in flight when the run was killed are not restored: the envs restart. What
 the killed process logged after its checkpoint is dropped (``loggers.truncate_logs``), so the
 curves stay increasing in frames. A run killed before its first checkpoint starts again.
+Ctrl-C takes effect at the end of the batch, where ``last.pt`` is saved; ``best.pt`` changes
+only together with the ``last.pt`` that counts it (through ``best.pt.pending``).
 
 A non-finite loss or gradient norm stops training (:class:`NonFiniteLossError`) before the
 update is applied; ``last.pt`` keeps the last good state and ``best.pt`` is never written from
