@@ -142,7 +142,6 @@ def test_baseline_resume_reads_its_algorithm_from_the_run(tmp_path, capsys):
 def test_resume_with_more_frames_extends_a_finished_run(tmp_path, capsys):
     out = tmp_path / "run"
     cli.main(["cdc"], "test", tiny(out))
-    (out / "eval.json").unlink()
     with pytest.raises(SystemExit):
         cli.main(["cdc"], "test", ["--resume", str(out), "--seed", "7", "--lr-actor", "0.1"])
     error = capsys.readouterr().err
@@ -158,6 +157,10 @@ def test_resume_with_more_frames_extends_a_finished_run(tmp_path, capsys):
     (change,) = config["budget_changes"]
     assert change["from_frames"] == 3_000 and change["to_frames"] == 4_500
     assert change["at_frames"] == 3_000 and change["code_version"]["commit"]
+    # The extension kept the 3,000-frame result beside the new one.
+    assert change["previous_result"] == "eval_3000.json"
+    assert json.loads((out / "eval_3000.json").read_text())["frames"] == 3_000
+    assert json.loads((out / "eval.json").read_text())["frames"] == 4_500
     final = load_checkpoint(out / "checkpoints" / "last.pt")
     assert final["recipe"]["counters"]["frames_seen"] == 4_500
     # What a hyperparameter search's restarted trial builds (it once started a new run).

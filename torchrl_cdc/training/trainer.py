@@ -499,6 +499,14 @@ class Trainer:
             )
             saved["train"][name] = new
             changed = True
+        finished = self.out_dir / "eval.json"
+        if self.config.frames > self.frames_done and finished.is_file():
+            # An extension keeps the shorter budget's result, and until it finishes, no
+            # eval.json says the run is done.
+            archived = finished.with_name(f"eval_{self.frames_done}.json")
+            os.replace(finished, archived)
+            saved["budget_changes"][-1]["previous_result"] = archived.name
+            changed = True
         if changed:
             save_json(config_path, saved)
 
