@@ -156,6 +156,26 @@ def test_update_reports_gradient_norms_before_clipping(algorithm):
     assert all(isinstance(value, torch.Tensor) for value in sampled.values()), sampled
 
 
+@pytest.mark.parametrize("warmup_frames", [0, 30, 100, 250])
+def test_one_update_per_frames_per_update_after_any_warmup(warmup_frames):
+    import torch
+
+    from torchrl_cdc.algorithms import MADDPGConfig, MADDPGRecipe, OffPolicySchedule
+    from torchrl_cdc.envs import make_env
+
+    env = make_env("formation", 3, 10, seed=0)
+    schedule = OffPolicySchedule(batch_size=8, frames_per_update=100, warmup_frames=warmup_frames)
+    recipe = MADDPGRecipe(env, MADDPGConfig(schedule=schedule))
+    counted = []
+    recipe.update = lambda batch: counted.append(1) or {}
+    with torch.no_grad():
+        batch = env.rollout(1, policy=recipe.collector_policy)
+    for _ in range(50):  # 500 frames, 10 per batch
+        recipe.learn(batch)
+    first = max(warmup_frames, 100)
+    assert len(counted) == 500 // 100 - first // 100 + 1
+
+
 @pytest.mark.parametrize("algorithm", ["cdc", "maddpg", "ippo"])
 def test_max_grad_norm_must_be_positive_and_inf_turns_clipping_off(algorithm):
     import math

@@ -212,6 +212,7 @@ def test_existing_run_is_not_overwritten(tmp_path):
         (["--hidden-sizes", "64,x"], "comma-separated"),
         (["--resume", "/nonexistent/run"], "config.json"),
         (["--collector", "multisync", "--collector-workers", "3"], "multiple of collector_workers"),
+        (["--actions", "discrete", "--sigma-init", "0.5"], "sigma_init set the continuous"),
     ],
 )
 def test_bad_flags_give_clear_errors(tmp_path, capsys, flags, message):

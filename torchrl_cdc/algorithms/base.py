@@ -136,6 +136,8 @@ class OffPolicyRecipe(Recipe):
         due = self.frames_seen // self.schedule.frames_per_update - self.updates_done
         # The first update after warm-up would otherwise replay the whole warm-up backlog.
         if self.updates_done == 0:
+            if self.frames_seen < self.schedule.frames_per_update:
+                return {}  # a warm-up shorter than one update's frames: none is due yet
             self.updates_done = self.frames_seen // self.schedule.frames_per_update - 1
             due = 1
         info: dict[str, torch.Tensor] = {}

@@ -74,6 +74,21 @@ def make_ddpg_loss(
     return loss
 
 
+_NOISE_FIELDS = ("exploration", "sigma_init", "sigma_end", "sigma_anneal_frames")
+
+
+def _refuse_noise_settings(config: DeterministicActorCriticConfig) -> None:
+    """Discrete heads explore by sampling Gumbel-softmax actions: a noise setting would be
+    recorded in the run's config without having applied."""
+    defaults = DeterministicActorCriticConfig()
+    changed = [name for name in _NOISE_FIELDS if getattr(config, name) != getattr(defaults, name)]
+    if changed:
+        raise ValueError(
+            f"{', '.join(changed)} set the continuous actions' noise; discrete actions explore "
+            "by sampling their Gumbel-softmax head, so these have no effect: drop them"
+        )
+
+
 class DeterministicActorCriticRecipe(OffPolicyRecipe):
     """An off-policy recipe around ``loss_module`` (a ``DDPGLoss`` or subclass)."""
 
@@ -87,6 +102,8 @@ class DeterministicActorCriticRecipe(OffPolicyRecipe):
         device: torch.device | str = "cpu",
     ) -> None:
         super().__init__(config.schedule, device)
+        if is_discrete:
+            _refuse_noise_settings(config)
         self.config = config
         self.actor = actor
         self.policy = actor

@@ -184,7 +184,9 @@ class IPPORecipe(Recipe):
         self.frames_seen += flat.numel()
         buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(flat.numel(), device=self.device),
-            sampler=SamplerWithoutReplacement(),
+            # drop_last: each epoch is one pass over a fresh permutation, also when the batch
+            # is not a multiple of the minibatch (the leftover would open the next epoch).
+            sampler=SamplerWithoutReplacement(drop_last=True),
             batch_size=min(self.config.minibatch_size, flat.numel()),
         )
         buffer.extend(flat)

@@ -39,6 +39,11 @@ def usable_device(device: str | torch.device) -> torch.device:
         raise ValueError(
             f"device {str(device)!r}: CUDA is not available here (torch {torch.__version__})"
         )
+    if resolved.type == "cuda" and (resolved.index or 0) >= torch.cuda.device_count():
+        raise ValueError(
+            f"device {str(device)!r}: this machine has {torch.cuda.device_count()} CUDA "
+            "device(s), numbered from 0"
+        )
     return resolved
 
 
@@ -73,6 +78,8 @@ class TrainConfig:
     final_eval_episodes: int = 100
     logger: str = "csv"
     wandb_project: str = "torchrl-cdc"
+    # The replay buffer in last.pt (up to ~250 MB): without it a resume is not exact, its
+    # updates restart on the transitions collected after the resume.
     save_buffer: bool = True
     # A policy-only checkpoint per evaluation (checkpoints/policy_<frames>.pt, about 90 kB
     # each): best.pt follows the evaluation reward, as the paper's best model does, and these

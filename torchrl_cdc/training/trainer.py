@@ -33,6 +33,7 @@ import math
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections import deque
@@ -252,7 +253,7 @@ class Trainer:
                 device=self.device,
                 auto_register_policy_transforms=True,
                 # Workers keep their own copy of the weights and take the learner's at each
-                # update_policy_weights_() (torchrl 0.16's default), never a half-written mix.
+                # update_policy_weights_(), never a half-written mix.
                 weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
             )
         return Collector(
@@ -471,6 +472,14 @@ class Trainer:
                 restore_replay_buffer(self.recipe.replay_buffer, state["replay_buffer"])
             elif legacy.is_file():
                 load_legacy_replay_buffer(self.recipe.replay_buffer, legacy)
+            else:
+                print(
+                    f"--resume: {self.checkpoint_dir / 'last.pt'} holds no replay buffer (the "
+                    "run was saved with --no-save-buffer): updates resume at once on the "
+                    "transitions collected from now on, so this run departs from an "
+                    "uninterrupted one",
+                    file=sys.stderr,
+                )
 
     def _record_resume_changes(self) -> None:
         """A resume with a new ``frames`` extends the run, one with a new ``device`` moves it;
