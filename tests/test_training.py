@@ -630,3 +630,15 @@ def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(tmp_path, monkeypatch
     last = load_checkpoint(out / "checkpoints" / "last.pt")
     assert last["frames_done"] == last["recipe"]["counters"]["frames_seen"] >= 1_500
     assert signal.getsignal(signal.SIGINT) is handler_before
+
+
+def test_a_run_killed_in_its_final_evaluation_resumes_past_its_budget(tmp_path):
+    """The collector finishes the batch that crosses --frames (IPPO: 2,502,000 of 2.5M)."""
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    config = json.loads((out / "config.json").read_text())
+    config["train"]["frames"] = 2_950  # crossed by the last batch
+    (out / "config.json").write_text(json.dumps(config))
+    (out / "eval.json").unlink()  # killed during the final evaluation
+    report = cli.main(["cdc"], "test", ["--resume", str(out)])
+    assert report["frames"] == 3_000 and (out / "eval.json").is_file()

@@ -484,15 +484,16 @@ class Trainer:
     def _record_resume_changes(self) -> None:
         """A resume with a new ``frames`` extends the run, one with a new ``device`` moves it;
         config.json keeps the history of both."""
+        config_path = self.out_dir / "config.json"
+        saved = json.loads(config_path.read_text())
         # The collector finishes the batch that crosses the budget, so a finished run can hold
-        # up to one batch more than --frames (IPPO's 6,000-frame batches: 2,502,000 of 2.5M).
-        if self.frames_done - self.config.frames >= self.config.frames_per_batch:
+        # more frames than its own budget (IPPO's 6,000-frame batches: 2,502,000 of 2.5M).
+        own_budget = self.config.frames == saved["train"]["frames"]
+        if self.frames_done > self.config.frames and not own_budget:
             raise ValueError(
                 f"--frames {self.config.frames:,} is below the {self.frames_done:,} frames "
                 f"{self.out_dir} has already trained"
             )
-        config_path = self.out_dir / "config.json"
-        saved = json.loads(config_path.read_text())
         changed = False
         for name, history in (("frames", "budget_changes"), ("device", "device_changes")):
             old, new = saved["train"][name], getattr(self.config, name)
