@@ -281,10 +281,12 @@ def main() -> None:
     args = parse_args()
     load_at_start = os.getloadavg()
     if args.graphs_from:
-        cases = {
-            run.as_posix(): trained_graphs(run, args.batch, args.seed, args.episodes)
-            for run in args.graphs_from
-        }
+        cases = {}
+        for run in args.graphs_from:
+            try:
+                cases[run.as_posix()] = trained_graphs(run, args.batch, args.seed, args.episodes)
+            except (ValueError, FileNotFoundError) as error:  # e.g. a run without a graph
+                raise SystemExit(f"--graphs-from {run}: {error}") from None
     else:
         cases = {
             f"n_agents={n}": sigmoid_graphs(args.batch, n, args.seed + n) for n in args.n_agents

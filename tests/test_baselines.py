@@ -231,7 +231,7 @@ def test_ippo_normalize_advantage_flag(tmp_path):
     assert config["normalize_advantage"] is True
 
 
-def test_baseline_episode_draws_without_a_graph(tmp_path):
+def test_baseline_episode_draws_without_a_graph(tmp_path, monkeypatch):
     """A baseline has no communication graph: analysis refuses it, ``--gif`` draws the agents."""
     pytest.importorskip("matplotlib")
     from PIL import Image
@@ -262,3 +262,8 @@ def test_baseline_episode_draws_without_a_graph(tmp_path):
         [str(out), "--episodes", "2", "--out", str(tmp_path / "shortfall.json")]
     )
     assert row["run"] == "maddpg" and 0 <= row["agents_at_target"] <= 1
+    # The heat-kernel benchmark needs graphs: a baseline is a clear error, not a traceback.
+    bench = load_script("benchmarks/heat_kernel.py")
+    monkeypatch.setattr("sys.argv", ["heat_kernel.py", "--graphs-from", str(out), "--no-write"])
+    with pytest.raises(SystemExit, match="MessageWeighting"):
+        bench.main()
