@@ -15,7 +15,7 @@ from typing import Any
 
 import torch
 
-from torchrl_cdc.training.checkpoint import replaced_atomically
+from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file, run_directory
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -70,8 +70,7 @@ def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
         "machine": machine(),
         **payload,
     }
-    with replaced_atomically(path) as tmp:
-        tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    save_text(path, json.dumps(payload, indent=2) + "\n")
     return path
 
 
@@ -114,7 +113,6 @@ def per_run_report(
     path = write_result(
         args.out.resolve(), {"command": run_command, "episodes": args.episodes, "runs": rows}
     )
-    with replaced_atomically(path.with_suffix(".md")) as tmp:
-        tmp.write_text(f"{header}\n\n    {run_command}\n\n{table(rows)}")
+    save_text(path.with_suffix(".md"), f"{header}\n\n    {run_command}\n\n{table(rows)}")
     print(f"wrote {path} and {path.with_suffix('.md')}")
     return rows

@@ -42,6 +42,7 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from torchrl_cdc.training.checkpoint import save_policy
+from torchrl_cdc.training.cli import positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -587,13 +588,6 @@ def _extended_from(out: Path) -> str | None:
     return marker.read_text().strip() if marker.is_file() else None
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -610,13 +604,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--n-agents",
         nargs="+",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help="team sizes (default: each scenario's basic size)",
     )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument(
-        "--frames", type=_positive_int, default=None, help="override the protocol's budget"
+        "--frames", type=positive_int, default=None, help="override the protocol's budget"
     )
     parser.add_argument(
         "--extend",

@@ -28,7 +28,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
-from torchrl_cdc.training.checkpoint import replaced_atomically
+from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.loggers import read_curves
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -520,8 +520,7 @@ def results_page(record: dict) -> str:
 
 
 def write_page(name: str, lines: list[str]) -> None:
-    with replaced_atomically(RESULTS / name) as tmp:
-        tmp.write_text("\n".join(lines).rstrip("\n") + "\n")
+    save_text(RESULTS / name, "\n".join(lines).rstrip("\n") + "\n")
 
 
 def row_command(runs: list[dict]) -> str:

@@ -29,7 +29,7 @@ import compare  # noqa: E402
 from common import RESULTS, write_result  # noqa: E402
 from plateau_escape import escape_frame  # noqa: E402
 
-from torchrl_cdc.training.checkpoint import replaced_atomically  # noqa: E402
+from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
 from torchrl_cdc.training.cli import positive_int  # noqa: E402
 from torchrl_cdc.training.loggers import read_curves  # noqa: E402
 
@@ -351,8 +351,7 @@ def main() -> None:
             print(f"{len(failed)} runs failed: {', '.join(failed)}")
     rows = screen_rows(screen_records(), tuple(args.seeds))
     page = markdown(rows, tuple(args.seeds))
-    with replaced_atomically(RESULTS / "screen.md") as tmp:
-        tmp.write_text(page)
+    save_text(RESULTS / "screen.md", page)
     path = write_result("screen.json", {"frames": SCREEN_FRAMES, "rows": rows})
     print(page)
     print(f"wrote {path} and {RESULTS / 'screen.md'}")

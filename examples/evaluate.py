@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from torchrl_cdc.pretrained import available, pretrained_run_dir
-from torchrl_cdc.training.checkpoint import save_json
+from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file
 from torchrl_cdc.training.evaluation import evaluate_run
 
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{args.pretrained or run_dir}: {result['episodes']} greedy episodes: {summary}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        save_json(args.json, result)
+        save_text(args.json, text)
     if args.gif:
         # The analysis layer draws with matplotlib (the ``plot`` extra); evaluation does not.
         from torchrl_cdc.analysis import rollout_run

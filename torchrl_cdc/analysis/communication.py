@@ -35,6 +35,7 @@ from torchrl_cdc.analysis.plots import (
     save_gif,
 )
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
+from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.training.run_loader import LoadedRun
 
 __all__ = ["analyse_communication"]
@@ -71,8 +72,7 @@ def analyse_communication(
     """
     run_dir = Path(run_dir)
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "analysis"
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    check_positive_int("episodes", episodes)
     if not 0 <= episode < episodes:
         raise ValueError(f"episode must be in [0, {episodes}), got {episode}")
     if n_frames is not None and n_frames < 0:

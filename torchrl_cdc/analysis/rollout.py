@@ -27,6 +27,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_cdc.envs import episode_horizon, scenario_name, scenario_of
+from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.envs.metrics import episode_metrics
 from torchrl_cdc.envs.pack import N_LEADERS
 from torchrl_cdc.keys import AGENTS
@@ -232,8 +233,7 @@ def rollout_run(
     :func:`torchrl_cdc.training.evaluation.evaluate_run`, so the metrics match it. ``graph`` is
     that of :func:`record_rollout`.
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    check_positive_int("episodes", episodes)
     env = make_run_env(run_dir, episodes, seed=seed, n_agents=n_agents, device=device)
     loaded = load_run(run_dir, env, checkpoint=checkpoint, device=device)
     return record_rollout(loaded.policy, env, max_steps=max_steps, graph=graph), loaded

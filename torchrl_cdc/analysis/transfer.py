@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
+from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.run_loader import load_run_configs
 
@@ -92,8 +93,7 @@ def team_size_transfer(
         team_sizes = DEFAULT_TEAM_SIZES[trained]
     if not team_sizes:
         raise ValueError("team_sizes is empty")
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    check_positive_int("episodes", episodes)
     results, loaded = [], None
     for n_agents in team_sizes:
         rollout, loaded = rollout_run(

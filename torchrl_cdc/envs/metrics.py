@@ -27,6 +27,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.envs.make_env import episode_horizon, scenario_name
 from torchrl_cdc.envs.navigation import OCCUPIED_DISTANCE
 from torchrl_cdc.envs.pettingzoo import pettingzoo_info
@@ -59,8 +60,7 @@ def evaluate(
     Returns:
         ``{metric: {"mean": ..., "std": ...}}`` with the keys of :data:`METRICS` for the task.
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    check_positive_int("episodes", episodes)
     task = scenario_name(env)
     horizon = episode_horizon(env)
     batch = env.batch_size[0] if len(env.batch_size) else 1

@@ -84,10 +84,9 @@ def make_pettingzoo_env(
         ImportError: mpe2/pettingzoo is not installed.
         ValueError: unknown name, invalid team size, unknown or invalid kwargs.
     """
-    _check_arguments(name, n_agents, num_envs, max_steps, scenario_kwargs)
+    options = _checked_options(name, n_agents, num_envs, max_steps, scenario_kwargs)
     _require_mpe2()
     horizon = _DEFAULT_HORIZON[name] if max_steps is None else max_steps
-    options = {**_KWARG_DEFAULTS, **scenario_kwargs}
     makers = [
         partial(
             _make_wrapper,
@@ -111,13 +110,14 @@ def make_pettingzoo_env(
     )
 
 
-def _check_arguments(
+def _checked_options(
     name: str,
     n_agents: Any,
     num_envs: Any,
     max_steps: Any,
     scenario_kwargs: dict[str, Any],
-) -> None:
+) -> dict[str, Any]:
+    """Check the arguments; return the task options merged with their defaults."""
     if name not in PETTINGZOO_SCENARIOS:
         raise ValueError(f"unknown PettingZoo task {name!r}; choose one of {PETTINGZOO_SCENARIOS}")
     if isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 2:
@@ -136,6 +136,7 @@ def _check_arguments(
         raise ValueError(f"{name}: terminate_on_success must be a bool, got {terminate!r}")
     if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not 0 <= ratio <= 1:
         raise ValueError(f"{name}: local_ratio must be a number in [0, 1], got {ratio!r}")
+    return options
 
 
 def _require_mpe2() -> None:

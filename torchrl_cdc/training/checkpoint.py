@@ -83,11 +83,16 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
         torch.save(payload, tmp)
 
 
+def save_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` atomically: a reader never sees half a file."""
+    with replaced_atomically(path) as tmp:
+        tmp.write_text(text)
+
+
 def save_json(path: str | os.PathLike, data: Any) -> None:
     """Write ``data`` as indented JSON atomically: a run's ``config.json`` is the one record of
     how to resume and evaluate it."""
-    with replaced_atomically(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, default=str))
+    save_text(path, json.dumps(data, indent=2, default=str))
 
 
 def save_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:

@@ -152,26 +152,27 @@ def load_run(
         raise FileNotFoundError(
             f"{run_dir} has no checkpoint {checkpoint!r}; it has: {', '.join(saved) or 'none'}"
         )
+    # The env is checked before the checkpoint is read and the recipe built.
+    _check_task(run_dir, train_config, env)
+    n_agents = env.full_action_spec[AGENTS.action].shape[-2]
+    other_size = n_agents != train_config.n_agents
+    if with_recipe and other_size:
+        raise ValueError(
+            f"{run_dir} was trained with {train_config.n_agents} agents: its critic and "
+            f"replay buffer load only with that team size, not {n_agents}"
+        )
     state = load_checkpoint(path, map_location=device)
     if not {"policy", "frames_done"} <= state.keys():
         raise ValueError(
             f"{path} is not a torchrl-cdc checkpoint: it has no policy weights "
             f"(its keys: {', '.join(map(str, list(state)[:8])) or 'none'})"
         )
-    _check_task(run_dir, train_config, env)
-    n_agents = env.full_action_spec[AGENTS.action].shape[-2]
-    other_size = n_agents != train_config.n_agents
     built_config = algo_config
     if getattr(algo_config, "critic", None) == "mlp" and other_size:
         # The fixed-size critic is not used by the policy; the returned config stays the run's.
         built_config = dataclasses.replace(algo_config, critic="lstm")
     recipe = ALGORITHMS[algorithm].recipe_cls(env, built_config, device=device)
     if with_recipe:
-        if other_size:
-            raise ValueError(
-                f"{run_dir} was trained with {train_config.n_agents} agents: its critic and "
-                f"replay buffer load only with that team size, not {n_agents}"
-            )
         if "recipe" not in state:
             raise ValueError(
                 f"{path} holds the policy only; the critic needs a training checkpoint"
