@@ -108,7 +108,7 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
         return original_learn(self, batch)
 
     monkeypatch.setattr(CDCRecipe, "learn", dying_learn)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(SystemExit, match="^130$"):
         cli.main(["cdc"], "test", args)
     killed = load_checkpoint(out / "checkpoints" / "last.pt")
     assert 0 < killed["frames_done"] < 4_000
@@ -187,8 +187,42 @@ def test_records_name_the_code_the_process_loaded(tmp_path, monkeypatch):
     assert json.loads((out / "eval.json").read_text())["code_version"]["commit"] == loaded
 
     resumed = cli.main(["cdc"], "test", ["--resume", str(out), "--frames", "4500"])
-    (change,) = json.loads((out / "config.json").read_text())["budget_changes"]
+    config = json.loads((out / "config.json").read_text())
+    (change,) = config["budget_changes"]
     assert change["code_version"]["commit"] == resumed["code_version"]["commit"] != loaded
+    (code_change,) = config["code_changes"]
+    assert code_change["from_code_version"]["commit"] == loaded
+    assert code_change["to_code_version"] == resumed["code_version"]
+    assert code_change["at_frames"] == 3_000
+
+
+def test_a_resume_on_other_code_is_recorded_even_to_the_same_budget(tmp_path, monkeypatch):
+    from torchrl_cdc.training import trainer
+
+    out = tmp_path / "run"
+    args = tiny(out, "--frames", "4000", "--eval-every", "1000")
+    from torchrl_cdc.algorithms.cdc import CDCRecipe
+
+    original_learn = CDCRecipe.learn
+
+    def dying_learn(self, batch):
+        if self.frames_seen >= 2_000:
+            raise KeyboardInterrupt
+        return original_learn(self, batch)
+
+    monkeypatch.setattr(CDCRecipe, "learn", dying_learn)
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", args)
+    monkeypatch.setattr(CDCRecipe, "learn", original_learn)
+    started = json.loads((out / "config.json").read_text())
+    assert "code_changes" not in started
+    new_code = {**started["code_version"], "commit": "a-later-commit"}
+    monkeypatch.setattr(trainer, "code_version", lambda root=None: dict(new_code))
+    cli.main(["cdc"], "test", ["--resume", str(out)])
+    (code_change,) = json.loads((out / "config.json").read_text())["code_changes"]
+    assert code_change["from_code_version"] == started["code_version"]
+    assert code_change["to_code_version"] == new_code
+    assert 0 < code_change["at_frames"] < 4_000
 
 
 def test_existing_run_is_not_overwritten(tmp_path):
@@ -212,6 +246,7 @@ def test_existing_run_is_not_overwritten(tmp_path):
         (["--hidden-sizes", "64,x"], "comma-separated"),
         (["--resume", "/nonexistent/run"], "config.json"),
         (["--collector", "multisync", "--collector-workers", "3"], "multiple of collector_workers"),
+        (["--collector-workers", "4"], "multisync collector only"),
         (["--actions", "discrete", "--sigma-init", "0.5"], "sigma_init set the continuous"),
     ],
 )
@@ -585,7 +620,7 @@ def test_a_new_best_belongs_to_the_last_pt_that_counts_it(tmp_path, monkeypatch,
     monkeypatch.setattr(Trainer, "_save", dying_save)
     monkeypatch.setattr(trainer_module.os, "replace", dying_replace)
     out = tmp_path / "run"
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(SystemExit, match="^130$"):
         cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
     assert load_checkpoint(out / "checkpoints" / "best.pt.pending")["frames_done"] == 2_000
     monkeypatch.setattr(Trainer, "_save", real_save)
@@ -607,7 +642,7 @@ def test_a_new_best_belongs_to_the_last_pt_that_counts_it(tmp_path, monkeypatch,
     assert not (out / "checkpoints" / "best.pt.pending").exists()
 
 
-def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(tmp_path, monkeypatch):
+def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(tmp_path, monkeypatch, capsys):
     """The first Ctrl-C lets the batch finish (a state saved mid-update would resume into
     another run); the saved frame count is a whole number of batches."""
     import signal
@@ -625,8 +660,9 @@ def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(tmp_path, monkeypatch
     monkeypatch.setattr(CDCRecipe, "learn", interrupted_learn)
     handler_before = signal.getsignal(signal.SIGINT)
     out = tmp_path / "run"
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(SystemExit, match="^130$"):
         cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
+    assert f"stopped; continue with --resume {out}" in capsys.readouterr().err
     last = load_checkpoint(out / "checkpoints" / "last.pt")
     assert last["frames_done"] == last["recipe"]["counters"]["frames_seen"] >= 1_500
     assert signal.getsignal(signal.SIGINT) is handler_before

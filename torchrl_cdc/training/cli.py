@@ -230,6 +230,10 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
         report = trainer.train()
     except NonFiniteLossError as error:
         parser.exit(1, f"{parser.prog}: error: {error}\n")
+    except KeyboardInterrupt:
+        # The trainer has saved last.pt at a batch end, or (a second Ctrl-C) left the last
+        # checkpoint as it was: either way the run continues from there.
+        parser.exit(130, f"\n{parser.prog}: stopped; continue with --resume {trainer.out_dir}\n")
     print(format_report(report, trainer.out_dir))
     return report
 

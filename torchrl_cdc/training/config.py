@@ -151,6 +151,12 @@ class TrainConfig:
             )
         if self.collector_workers <= 0:
             raise ValueError("collector_workers must be positive")
+        if self.collector != "multisync" and self.collector_workers != TrainConfig.collector_workers:
+            # Recorded in config.json, it would claim a parallelism the run never had.
+            raise ValueError(
+                f"collector_workers applies to the multisync collector only; the {self.collector} "
+                "collector steps every env in this process: drop it or add --collector multisync"
+            )
         if self.collector == "multisync" and self.num_envs % self.collector_workers:
             # Each worker steps num_envs // workers envs: the rest would silently not run, and
             # the batches would no longer hold num_envs x steps_per_batch frames.

@@ -482,8 +482,9 @@ class Trainer:
                 )
 
     def _record_resume_changes(self) -> None:
-        """A resume with a new ``frames`` extends the run, one with a new ``device`` moves it;
-        config.json keeps the history of both."""
+        """A resume with a new ``frames`` extends the run, one with a new ``device`` moves it,
+        and one from another commit (or a dirty checkout) trains on with other code;
+        config.json keeps the history of all three."""
         config_path = self.out_dir / "config.json"
         saved = json.loads(config_path.read_text())
         # The collector finishes the batch that crosses the budget, so a finished run can hold
@@ -509,6 +510,19 @@ class Trainer:
             )
             saved["train"][name] = new
             changed = True
+        code_changes = saved.setdefault("code_changes", [])
+        previous_code = code_changes[-1]["to_code_version"] if code_changes else saved["code_version"]
+        if self.code_version != previous_code:
+            code_changes.append(
+                {
+                    "at_frames": self.frames_done,
+                    "from_code_version": previous_code,
+                    "to_code_version": self.code_version,
+                }
+            )
+            changed = True
+        elif not code_changes:
+            del saved["code_changes"]
         finished = self.out_dir / "eval.json"
         if self.config.frames > self.frames_done and finished.is_file():
             # An extension keeps the shorter budget's result, and until it finishes, no
