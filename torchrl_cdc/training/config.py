@@ -151,7 +151,8 @@ class TrainConfig:
             )
         if self.collector_workers <= 0:
             raise ValueError("collector_workers must be positive")
-        if self.collector != "multisync" and self.collector_workers != TrainConfig.collector_workers:
+        default_workers = TrainConfig.collector_workers
+        if self.collector != "multisync" and self.collector_workers != default_workers:
             # Recorded in config.json, it would claim a parallelism the run never had.
             raise ValueError(
                 f"collector_workers applies to the multisync collector only; the {self.collector} "

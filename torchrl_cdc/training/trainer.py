@@ -511,7 +511,9 @@ class Trainer:
             saved["train"][name] = new
             changed = True
         code_changes = saved.setdefault("code_changes", [])
-        previous_code = code_changes[-1]["to_code_version"] if code_changes else saved["code_version"]
+        previous_code = (
+            code_changes[-1]["to_code_version"] if code_changes else saved["code_version"]
+        )
         if self.code_version != previous_code:
             code_changes.append(
                 {
