@@ -21,7 +21,7 @@ demo: $(STAMP)
 	@echo "== The shipped Formation policy (trained 2.5M frames), 100 greedy episodes =="
 	$(PY) examples/evaluate.py --pretrained formation_N4 --episodes 100 \
 		--gif $(DEMO_OUT)/pretrained_formation.gif --json $(DEMO_OUT)/pretrained_eval.json
-	@echo "== Training CDC on Formation for 300k frames (tens of minutes on a 2-core CPU) =="
+	@echo "== Training CDC on Formation for 300k frames (about 12 minutes on a 2-core CPU) =="
 	$(PY) examples/train_cdc.py --scenario formation --n-agents 4 --preset demo --out $(DEMO_OUT)
 
 # One worker per core; the Ray tests share one worker (xdist_group), so one local Ray runs at a time.
