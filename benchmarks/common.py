@@ -74,8 +74,27 @@ def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
-# ``--out`` of the scripts that write a JSON result and its Markdown page beside it.
-json_path = output_file(".json")
+_json_file = output_file(".json")
+
+
+def json_path(text: str) -> Path:
+    """``--out`` of the scripts that write a JSON result and its Markdown page beside it: a
+    ``.md`` there without the ``.json`` is not an earlier result's page, and is not replaced."""
+    path = _json_file(text)
+    page = path.with_suffix(".md")
+    if page.exists() and not path.exists():
+        raise argparse.ArgumentTypeError(
+            f"{page} exists and is not the page of a result {path.name} (which this script "
+            "would replace): choose another --out"
+        )
+    return path
+
+
+def write_page(result: Path, text: str) -> Path:
+    """The Markdown page of the JSON ``result``, beside it (atomically); returns its path."""
+    page = result.with_suffix(".md")
+    save_text(page, text)
+    return page
 
 
 def per_run_report(
@@ -113,6 +132,6 @@ def per_run_report(
     path = write_result(
         args.out.resolve(), {"command": run_command, "episodes": args.episodes, "runs": rows}
     )
-    save_text(path.with_suffix(".md"), f"{header}\n\n    {run_command}\n\n{table(rows)}")
-    print(f"wrote {path} and {path.with_suffix('.md')}")
+    page = write_page(path, f"{header}\n\n    {run_command}\n\n{table(rows)}")
+    print(f"wrote {path} and {page}")
     return rows

@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch  # noqa: E402
-from common import RESULTS, json_path, write_result  # noqa: E402
+from common import RESULTS, json_path, write_page, write_result  # noqa: E402
 from tensordict.nn import TensorDictSequential  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.modules import AdditiveGaussianModule  # noqa: E402
@@ -105,8 +105,7 @@ def main(argv: list[str] | None = None) -> dict:
         f"{args.envs} episodes per behaviour, a fifth held out; each of an episode's first 50 "
         "steps labelled with its discounted return (gamma 0.95) over the 50 steps after it.\n"
     )
-    path.with_suffix(".md").write_text(header + table(results, report_at))
-    print(path.with_suffix(".md").read_text())
+    print(write_page(path, header + table(results, report_at)).read_text())
     return results
 
 

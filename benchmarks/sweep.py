@@ -24,7 +24,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, write_result  # noqa: E402
+from common import RESULTS, write_page, write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -236,9 +236,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     check_args(parser, args)
     summary = summarise(run_search(args), args)
     stem = f"sweep_{args.scenario}_N{args.n_agents}"
-    args.output_dir.mkdir(parents=True, exist_ok=True)
-    (args.output_dir / f"{stem}.md").write_text(markdown(summary, args))
-    write_result(args.output_dir.resolve() / f"{stem}.json", summary)
+    result = write_result(args.output_dir.resolve() / f"{stem}.json", summary)
+    write_page(result, markdown(summary, args))
     print(summary["best_command"])
     return summary
 

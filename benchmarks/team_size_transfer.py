@@ -26,13 +26,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, json_path, machine  # noqa: E402
+from common import RESULTS, json_path, machine, write_page  # noqa: E402
 
 from torchrl_cdc.analysis.transfer import (  # noqa: E402
     DEFAULT_TEAM_SIZES,
     team_size_transfer,
     transfer_table_markdown,
 )
+from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
 from torchrl_cdc.training.cli import run_directory  # noqa: E402
 from torchrl_cdc.training.trainer import code_version  # noqa: E402
 
@@ -101,7 +102,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
 def write(payload: dict, reports: list[dict], out: Path) -> None:
     """The JSON payload at ``out`` and the Markdown tables beside it."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(payload, indent=2) + "\n")
+    save_text(out, json.dumps(payload, indent=2) + "\n")
     header = (
         "# Team-size transfer (paper Appendix A)\n\n"
         "Greedy policies evaluated with other team sizes than they were trained with; "
@@ -112,7 +113,7 @@ def write(payload: dict, reports: list[dict], out: Path) -> None:
         f"{' (uncommitted changes)' if payload['code_version']['dirty'] else ''}.\n\n"
     )
     tables = "\n".join(transfer_table_markdown(report) for report in reports)
-    out.with_suffix(".md").write_text(header + tables)
+    write_page(out, header + tables)
 
 
 if __name__ == "__main__":

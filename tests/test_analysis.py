@@ -299,6 +299,13 @@ def test_report_scripts_refuse_a_markdown_out_and_a_missing_run(
     printed = capsys.readouterr()
     assert "typo has no config.json" in printed.err and printed.out == ""
     assert not list(tmp_path.iterdir())
+    # A page of the user's that no result of this name wrote is not replaced.
+    notes = tmp_path / "notes.md"
+    notes.write_text("mine")
+    with pytest.raises(SystemExit):
+        script.main([str(runs["formation"]), "--out", str(tmp_path / "notes.json")])
+    assert "is not the page of a result notes.json" in capsys.readouterr().err
+    assert notes.read_text() == "mine" and not (tmp_path / "notes.json").exists()
 
 
 def _rollout_of(positions: torch.Tensor, matched_target: torch.Tensor, lengths: torch.Tensor):
