@@ -95,9 +95,8 @@ def test_discrete_actions_run(tmp_path):
     assert (out / "eval.json").is_file()
 
 
-def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
-    out = tmp_path / "run"
-    args = tiny(out, "--frames", "4000", "--eval-every", "1000")
+def _train_until_killed(out: Path, monkeypatch) -> None:
+    """A 4,000-frame tiny run interrupted during the update after 2,000 frames."""
     from torchrl_cdc.algorithms.cdc import CDCRecipe
 
     original_learn = CDCRecipe.learn
@@ -107,13 +106,18 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return original_learn(self, batch)
 
-    monkeypatch.setattr(CDCRecipe, "learn", dying_learn)
-    with pytest.raises(SystemExit, match="^130$"):
-        cli.main(["cdc"], "test", args)
+    with monkeypatch.context() as patch:
+        patch.setattr(CDCRecipe, "learn", dying_learn)
+        with pytest.raises(SystemExit, match="^130$"):
+            cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
+
+
+def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    _train_until_killed(out, monkeypatch)
     killed = load_checkpoint(out / "checkpoints" / "last.pt")
     assert 0 < killed["frames_done"] < 4_000
     assert not (out / "eval.json").exists()
-    monkeypatch.setattr(CDCRecipe, "learn", original_learn)
 
     report = cli.main(["cdc"], "test", ["--resume", str(out)])
     assert report["frames"] == 4_000
@@ -200,20 +204,7 @@ def test_a_resume_on_other_code_is_recorded_even_to_the_same_budget(tmp_path, mo
     from torchrl_cdc.training import trainer
 
     out = tmp_path / "run"
-    args = tiny(out, "--frames", "4000", "--eval-every", "1000")
-    from torchrl_cdc.algorithms.cdc import CDCRecipe
-
-    original_learn = CDCRecipe.learn
-
-    def dying_learn(self, batch):
-        if self.frames_seen >= 2_000:
-            raise KeyboardInterrupt
-        return original_learn(self, batch)
-
-    monkeypatch.setattr(CDCRecipe, "learn", dying_learn)
-    with pytest.raises(SystemExit):
-        cli.main(["cdc"], "test", args)
-    monkeypatch.setattr(CDCRecipe, "learn", original_learn)
+    _train_until_killed(out, monkeypatch)
     started = json.loads((out / "config.json").read_text())
     assert "code_changes" not in started
     new_code = {**started["code_version"], "commit": "a-later-commit"}
