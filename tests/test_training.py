@@ -659,6 +659,32 @@ def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(tmp_path, monkeypatch
     assert signal.getsignal(signal.SIGINT) is handler_before
 
 
+def test_a_run_that_ignores_ctrl_c_keeps_ignoring_it(tmp_path, monkeypatch):
+    """A background job (``cmd &`` in a script) starts with SIGINT ignored: the terminal's
+    Ctrl-C, meant for the foreground, must not stop it."""
+    import signal
+
+    from torchrl_cdc.algorithms.cdc import CDCRecipe
+
+    original_learn = CDCRecipe.learn
+    raised = []
+
+    def interrupted_learn(self, batch):
+        if self.frames_seen >= 1_000 and not raised:
+            raised.append(self.frames_seen)
+            signal.raise_signal(signal.SIGINT)
+        return original_learn(self, batch)
+
+    monkeypatch.setattr(CDCRecipe, "learn", interrupted_learn)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        report = cli.main(["cdc"], "test", tiny(tmp_path / "run"))
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert raised and report["frames"] >= 3_000
+
+
 def test_a_run_killed_in_its_final_evaluation_resumes_past_its_budget(tmp_path):
     """The collector finishes the batch that crosses --frames (IPPO: 2,502,000 of 2.5M)."""
     out = tmp_path / "run"

@@ -322,6 +322,11 @@ class Trainer:
             yield stop  # signal handlers can only be installed from the main thread
             return
         previous = signal.getsignal(signal.SIGINT)
+        if previous == signal.SIG_IGN:
+            # Started in the background (``cmd &`` in a script, nohup): the shell shields the run
+            # from the terminal's Ctrl-C, and so does the trainer.
+            yield stop
+            return
 
         def request_stop(signum, frame) -> None:
             if stop.is_set():
