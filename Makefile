@@ -22,7 +22,16 @@ demo: $(STAMP)
 	$(PY) examples/evaluate.py --pretrained formation_N4 --episodes 100 \
 		--gif $(DEMO_OUT)/pretrained_formation.gif --json $(DEMO_OUT)/pretrained_eval.json
 	@echo "== Training CDC on Formation for 300k frames (about 12 minutes on a 2-core CPU) =="
-	$(PY) examples/train_cdc.py --scenario formation --n-agents 4 --preset demo --out $(DEMO_OUT)
+	@# A second `make demo` continues an interrupted run and keeps a finished one.
+	@if [ -f $(DEMO_OUT)/eval.json ]; then \
+		echo "$(DEMO_OUT) holds a finished demo run (eval.json): make DEMO_OUT=<folder> demo trains another"; \
+	elif [ -f $(DEMO_OUT)/config.json ]; then \
+		echo "$(PY) examples/train_cdc.py --resume $(DEMO_OUT)"; \
+		$(PY) examples/train_cdc.py --resume $(DEMO_OUT); \
+	else \
+		echo "$(PY) examples/train_cdc.py --scenario formation --n-agents 4 --preset demo --out $(DEMO_OUT)"; \
+		$(PY) examples/train_cdc.py --scenario formation --n-agents 4 --preset demo --out $(DEMO_OUT); \
+	fi
 
 # One worker per core; the Ray tests share one worker (xdist_group), so one local Ray runs at a time.
 test: $(STAMP)
