@@ -71,7 +71,9 @@ def ippo_loss(env: EnvBase, policy: ProbabilisticActor) -> IPPOLoss:
     observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
     n_agents = env.full_action_spec[AGENTS.action].shape[-2]
     critic = TensorDictModule(
-        MultiAgentMLP(observation_dim, 1, n_agents, centralized=False, share_params=True),
+        MultiAgentMLP(
+            observation_dim, 1, n_agents, centralized=False, share_params=True, num_cells=[64, 64]
+        ),
         in_keys=[AGENTS.observation],
         out_keys=[AGENTS("state_value")],
     )

@@ -4,7 +4,7 @@
 writes:
 
 * ``frames/frame_<t>.png`` and ``frames_strip.png``: the graph ``G^t_H`` on the arena at a few
-  steps of one episode (Fig. 5), and ``episode_<k>.gif`` with every step;
+  steps of one episode (Figs. 4-5), and ``episode_<k>.gif`` with every step;
 * ``heatmap.png`` and ``circular_graph.png``: the episode-averaged ``H`` as a heatmap and on a
   circular layout with node size proportional to eigenvector centrality (Fig. 6);
 * ``degree_centrality.json`` and ``degree_centrality.md``: degree centrality, mean ± std at the
@@ -132,7 +132,7 @@ def _write_frames(
     gif: bool,
     fps: int,
 ) -> dict[str, Any]:
-    """Fig. 5: the graph on the arena at a few steps, as PNG frames, a strip and a GIF."""
+    """Figs. 4-5: the graph on the arena at a few steps, as PNG frames, a strip and a GIF."""
     steps = frame_steps(int(rollout.lengths[episode]), n_frames)
     written: dict[str, Any] = {}
     frames = save_frames(rollout, episode, out_dir / "frames", steps)

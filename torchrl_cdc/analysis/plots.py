@@ -1,12 +1,12 @@
-"""Figures of the learned communication graph (paper Section 4.4, Figs. 5 and 6).
+"""Figures of the learned communication graph (paper Section 4.4, Figs. 4-6).
 
 * :func:`draw_arena` / :func:`save_frames` / :func:`save_gif`: the graph ``G^t_H`` drawn on the
-  2-D arena at step ``t`` (Fig. 5): black landmarks, blue agents, red leaders, each agent's
+  2-D arena at step ``t`` (Figs. 4-5): black landmarks, blue agents, red leaders, each agent's
   trajectory so far, and a line between every pair with width proportional to ``H^t_uv``.
 * :func:`plot_heatmap`: the episode-averaged ``H = (sum_t H^t) / T`` as a heatmap (Fig. 6,
   right; red is higher).
-* :func:`plot_circular_graph`: the same averaged graph on a circular layout, node size
-  proportional to eigenvector centrality (Fig. 6, left).
+* :func:`plot_circular_graph`: the same averaged graph on a circular layout, node area growing
+  linearly with eigenvector centrality (Fig. 6, left).
 
 Everything renders with matplotlib's Agg canvas (no display, no pyplot state).
 """
@@ -110,7 +110,7 @@ def draw_arena(
     limits: tuple[float, float, float, float] | None = None,
     title: str | None = None,
 ) -> None:
-    """Draw one communication graph ``G^t_H`` on the arena (paper Fig. 5).
+    """Draw one communication graph ``G^t_H`` on the arena (paper Figs. 4-5).
 
     Args:
         positions: agent positions (N, 2) where ``weights`` was computed.
@@ -226,7 +226,7 @@ def save_frame_strip(
     *,
     dpi: int = 100,
 ) -> Path:
-    """The frames of ``steps`` side by side, as one row of paper Fig. 5."""
+    """The frames of ``steps`` side by side, as one row of paper Figs. 4-5."""
     scale = max_off_diagonal(rollout.episode_heat_kernel(episode))
     figure = _new_figure(2.6 * len(steps), 3.0)
     for column, step in enumerate(steps):
@@ -319,7 +319,8 @@ def plot_circular_graph(
     title: str = "episode-averaged graph",
     dpi: int = 100,
 ) -> Path:
-    """The graph of ``weights`` on a circle, node area proportional to ``centrality`` (Fig. 6)."""
+    """The graph of ``weights`` on a circle, node area growing linearly with ``centrality``
+    (Fig. 6)."""
     heat, sizes = _numpy(weights), _numpy(centrality)
     n = heat.shape[0]
     angles = np.pi / 2 - 2 * np.pi * np.arange(n) / n

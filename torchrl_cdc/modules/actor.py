@@ -33,14 +33,16 @@ class CDCActor(TensorDictSequential):
         hidden_sizes: hidden layers of ``phi_c`` and ``phi_p`` (paper: two of 64).
         strength_hidden_sizes: hidden layers of ``phi_s``; ``()`` is one linear layer on
             ``c_uv`` (the paper's text gives it two of 64 too).
-        weighting: ``"heat"`` (the paper), ``"heat_fixed"``, or the ablations ``"softmax"``,
-            ``"mean"``, ``"knn"``.
+        weighting: ``"heat"`` (the paper), ``"heat_fixed"``, the ablations ``"softmax"``,
+            ``"mean"``, ``"knn"``, or ``"self"`` (no communication).
         delta: the stable-time threshold of the heat kernel (paper: 0.05).
         group: the agent group whose keys are read and written.
         write_weights: also write the message weights ``H`` to ``(group, "heat_kernel")``.
         directed_messages: ``c_uv = phi_c(o_u, o_v)`` with ``u`` the receiver instead of the
             paper's symmetric ``c_uv = c_vu`` (see :class:`~torchrl_cdc.modules.PairwiseGraph`).
         policy_sees_observation: ``a_u = phi_p(m_u, o_u)`` instead of Eq. 7's ``phi_p(m_u)``.
+        self_loops: give ``S`` a learned diagonal ``s_uu`` (default: 0, so that ``D`` sums the
+            other agents' strengths; see :class:`~torchrl_cdc.modules.PairwiseGraph`).
         attention_kwargs: extra arguments of :class:`HeatKernelAttention` (``times``, ``p``, ``k``).
     """
 

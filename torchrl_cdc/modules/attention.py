@@ -1,8 +1,9 @@
 """Message weighting of CDC: ``m_u = sum_v W_uv c_uv`` (paper Eq. 6), with W the heat kernel.
 
 The default weighting is the stable heat kernel ``W_uv = H(p_hat_uv)_uv`` of the communication
-graph (paper Eqs. 3-5, see :mod:`torchrl_cdc.modules.heat_kernel`). The paper's ablations and a
-fixed-time variant sit behind the same interface:
+graph (paper Eqs. 3-5, see :mod:`torchrl_cdc.modules.heat_kernel`). The paper's ablations,
+adapted to Eq. 6's interface (they weight messages, where the paper's average observations), a
+fixed-time variant and a no-communication reference sit behind the same interface:
 
 ``"heat"``
     the stable heat kernel (Eq. 5 selects ``p_hat`` per pair, Eq. 4 evaluates ``H``).
@@ -11,13 +12,14 @@ fixed-time variant sit behind the same interface:
 ``"softmax"``
     ``softmax_v(S_uv)`` over the present agents, ``v = u`` included.
 ``"mean"``
-    ``1 / n`` for every pair of present agents (global average).
+    ``1 / n`` for every pair of present agents, ``v = u`` included (global average).
 ``"knn"``
-    ``1 / k'`` on the ``k'`` strongest neighbours ``v != u`` (largest ``S_uv``), with
+    ``1 / k'`` on the ``k'`` strongest neighbours ``v != u`` (largest ``S_uv``; the paper's 2-NN
+    takes the spatially nearest), with
     ``k' = min(k, n - 1)``; an agent with no other agent present falls back to its own message.
 ``"self"``
-    the identity: each agent keeps only its self message ``c_uu`` (no communication), the
-    reference against which any communication must pay off.
+    the identity: each agent keeps only its self message ``c_uu`` (no communication, not one of
+    the paper's ablations), the reference against which any communication must pay off.
 
 The sum of Eq. 6 runs over all present agents, ``v = u`` included. Absent agents (``mask``
 False) neither send nor receive: their rows and columns of ``W`` are 0, hence their message is 0.

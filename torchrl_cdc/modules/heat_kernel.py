@@ -1,4 +1,4 @@
-"""Heat kernel of the communication graph and its stable-time selection (CDC paper, Eqs. 3-6).
+"""Heat kernel of the communication graph and its stable-time selection (CDC paper, Eqs. 3-5).
 
 For a symmetric, non-negative matrix of connectivity strengths ``S`` (..., N, N) this module
 computes
@@ -7,7 +7,7 @@ computes
   ``L = I - D^{-1/2} S D^{-1/2}`` (:func:`normalized_laplacian`);
 * the heat kernel ``H(p) = expm(-p L)``, the solution of the heat equation
   ``dH/dp = -L H`` (Eq. 3), evaluated through the eigen-decomposition
-  ``H(p)_uv = sum_i exp(-lambda_i p) phi_i(u) phi_i(v)`` (Eq. 4) (:func:`heat_kernel`);
+  ``H(p)_uv = sum_i exp(-lambda_i p) phi_i(u) phi_i(v)`` (Eq. 4) (:func:`fixed_time_heat_kernel`);
 * the stable heat kernel of Eq. 5: for each pair ``(u, v)`` the first grid time ``p_k``
   (k = 0 ... P-2) with ``|H(p_{k+1})_uv - H(p_k)_uv| / |H(p_k)_uv| < delta`` (``p_hat_uv``), and
   the matrix ``H_uv = H(p_hat_uv)_uv``, 0 where no grid time qualifies
