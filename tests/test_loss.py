@@ -63,6 +63,13 @@ def test_loss_outputs_and_actor_gradient_reaches_graph_builder(discrete):
     assert graph_grads, "the GraphBuilder is the first module of the actor"
     assert all(g is not None for g in graph_grads)
     assert sum(g.abs().sum() for g in graph_grads) > 0
+    # phi_s reaches the actions only through the heat kernel's weights (Eqs. 2-6).
+    strength_grads = [
+        value.grad
+        for key, value in loss.actor_network_params.flatten_keys().items()
+        if key.startswith("module.0.module.strength_net.")
+    ]
+    assert strength_grads and all(g.abs().sum() > 0 for g in strength_grads)
     critic_grads = [p.grad for p in loss.value_network_params.flatten_keys().values()]
     assert all(g is None or g.abs().sum() == 0 for g in critic_grads)
 
@@ -109,17 +116,72 @@ def test_target_parameters_are_separate_and_move_only_with_soft_update():
         loss.target_actor_network_params.flatten_keys().to_dict(),
         expected.flatten_keys().to_dict(),
     )
+    expected_critic = critic_targets_before.apply(
+        lambda t, p: 0.9 * t + 0.1 * p, loss.value_network_params.detach()
+    )
+    torch.testing.assert_close(
+        loss.target_value_network_params.flatten_keys().to_dict(),
+        expected_critic.flatten_keys().to_dict(),
+    )
 
 
-def test_target_uses_terminated_and_broadcasts_root_flags():
+@pytest.mark.parametrize(
+    "done, terminated",
+    [(True, True), (False, True), (True, False), (False, False)],
+    ids=["terminated", "terminated_only", "truncated", "running"],
+)
+def test_target_bootstraps_unless_terminated_whatever_done_says(done, terminated):
+    """``y = r + gamma (1 - terminated) Q'``: a truncation (done, not terminated: the time limit)
+    bootstraps; the root flags reach the group with their values, not only their shape."""
     torch.manual_seed(0)
     loss = make_loss()
     batch = make_batch()
-    batch["next", "terminated"][:] = True
-    batch["next", "done"][:] = True
-    out = loss(batch)
-    torch.testing.assert_close(out["target_value_mean"], batch["next", "agents", "reward"].mean())
+    batch["next", "done"][:] = done
+    batch["next", "terminated"][:] = terminated
+    reward = batch["next", "agents", "reward"].squeeze(-1)
+    loss(batch)  # broadcasts the root flags into the group
+    _, value_info = loss.loss_value(batch)
+    target = value_info["target_value"]
+    if terminated:
+        torch.testing.assert_close(target, reward)
+    else:
+        assert (target - reward).abs().min() > 1e-4
+    assert (batch["next", "agents", "terminated"] == terminated).all()
+    assert (batch["next", "agents", "done"] == done).all()
     assert batch["next", "agents", "terminated"].shape == (BATCH, N_AGENTS, 1)
+
+
+def test_the_value_target_reads_the_target_networks():
+    """``Q'(o', mu'(o'))`` of the target copies, which equal the online ones at first: with the
+    target critic's output layer zeroed the target is the reward alone, while the online critic
+    is unchanged; moving the target actor moves the target."""
+    torch.manual_seed(0)
+    loss = make_loss()
+    batch = make_batch()
+    reward = batch["next", "agents", "reward"].mean()
+    before = loss(batch.clone())
+    assert (before["target_value_mean"] - reward).abs() > 1e-4
+    target_actor = loss.target_actor_network_params.clone()
+    with torch.no_grad():
+        for key, value in loss.target_actor_network_params.flatten_keys().items():
+            if key.endswith(("weight", "bias")):
+                value.add_(torch.randn_like(value))
+    moved = loss(batch.clone())
+    assert (moved["target_value_mean"] - before["target_value_mean"]).abs() > 1e-6
+    torch.testing.assert_close(moved["q_mean"], before["q_mean"])
+    with torch.no_grad():
+        loss.target_actor_network_params.update_(target_actor)
+        last_layer = [
+            key
+            for key in loss.target_value_network_params.flatten_keys().keys()
+            if key.startswith("module.head.")
+        ]
+        assert last_layer, loss.target_value_network_params.flatten_keys().keys()
+        for key in last_layer:
+            loss.target_value_network_params.flatten_keys()[key].zero_()
+    zeroed = loss(batch.clone())
+    torch.testing.assert_close(zeroed["target_value_mean"], reward)
+    torch.testing.assert_close(zeroed["q_mean"], before["q_mean"])
 
 
 def test_a_batch_trimmed_to_in_keys_keeps_what_the_loss_reads():
