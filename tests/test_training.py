@@ -119,13 +119,25 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
     assert 0 < killed["frames_done"] < 4_000
     assert not (out / "eval.json").exists()
 
+    # What the resumed process starts from is the saved state, all of it.
+    restored = cli.trainer_from_flags(["cdc"], ["--resume", str(out)]).recipe.state_dict()
+    torch.testing.assert_close(restored, killed["recipe"], rtol=0, atol=0)
+
     report = cli.main(["cdc"], "test", ["--resume", str(out)])
     assert report["frames"] == 4_000
     final = load_checkpoint(out / "checkpoints" / "last.pt")
     assert final["recipe"]["counters"]["frames_seen"] == 4_000
-    # the restored optimiser kept its step count across the restart
-    steps = [s["step"] for s in final["recipe"]["critic_optimizer"]["state"].values()]
-    assert min(steps) > killed["recipe"]["counters"]["updates_done"] - 1_000
+    # The restored optimisers counted on from the killed run's steps: one per update since.
+    updates_since = (
+        final["recipe"]["counters"]["updates_done"] - killed["recipe"]["counters"]["updates_done"]
+    )
+    assert updates_since > 0
+    for optimizer in ("actor_optimizer", "critic_optimizer"):
+        steps = {int(state["step"]) for state in (final["recipe"][optimizer]["state"].values())}
+        steps_killed = {
+            int(state["step"]) for state in (killed["recipe"][optimizer]["state"].values())
+        }
+        assert steps == {step + updates_since for step in steps_killed}
 
 
 def test_baseline_resume_reads_its_algorithm_from_the_run(tmp_path, capsys):
@@ -301,19 +313,30 @@ def test_collector_and_exploration_options(tmp_path, flags):
 def test_multisync_workers_get_the_weights_after_each_update(tmp_path, monkeypatch):
     from torchrl.collectors import MultiSyncCollector
 
-    calls = []
+    from torchrl_cdc.algorithms.cdc import CDCRecipe
+
+    calls, updates = [], []
     original = MultiSyncCollector.update_policy_weights_
+    original_learn = CDCRecipe.learn
 
     def counting(self, *args, **kwargs):
-        calls.append(1)
+        calls.append(len(updates))
         return original(self, *args, **kwargs)
 
+    def learn(self, batch):
+        info = original_learn(self, batch)
+        if info:
+            updates.append(self.updates_done)
+        return info
+
     monkeypatch.setattr(MultiSyncCollector, "update_policy_weights_", counting)
+    monkeypatch.setattr(CDCRecipe, "learn", learn)
     out = tmp_path / "multisync"
     flags = ["--frames", "2000", "--collector", "multisync", "--collector-workers", "2"]
     config = cli.main(["cdc"], "test", tiny(out, *flags))
     assert config["frames"] >= 2_000
-    assert len(calls) >= 1
+    # One sync after every batch that updated, and none before the first update.
+    assert updates and calls == list(range(1, len(updates) + 1))
 
 
 @pytest.mark.parametrize(
@@ -576,6 +599,36 @@ def test_every_evaluated_policy_is_kept_and_can_be_evaluated_again(tmp_path, cap
 
 class _Stop(Exception):
     """Ends a resumed run right after the trainer restored its state."""
+
+
+def test_the_best_evaluation_is_kept_past_worse_and_non_finite_ones(tmp_path, monkeypatch):
+    """best.pt is the policy of the best evaluation reward (the paper's best model), not the
+    latest; a NaN evaluation never replaces it; eval.json's metrics are best.pt's policy
+    evaluated again, and last_metrics the final policy's."""
+    from torchrl_cdc.training import trainer as trainer_module
+
+    real_evaluate = trainer_module.evaluate
+    scripted = iter([-5.0, -1.0, -3.0, float("nan")])
+    calls = []
+
+    def scripted_evaluate(policy, env, episodes):
+        reward = next(scripted, -100.0 - len(calls))
+        calls.append(({k: v.clone() for k, v in policy.state_dict().items()}, reward))
+        return {**real_evaluate(policy, env, episodes), "reward": {"mean": reward, "std": 0}}
+
+    monkeypatch.setattr(trainer_module, "evaluate", scripted_evaluate)
+    out = tmp_path / "run"
+    report = cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
+    best = load_checkpoint(out / "checkpoints" / "best.pt")
+    last = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert best["frames_done"] == report["best_checkpoint_frames"] == 2_000
+    (last_call, last_reward), (best_call, best_reward) = calls[-2:]
+    torch.testing.assert_close(best_call, dict(best["policy"]), rtol=0, atol=0)
+    torch.testing.assert_close(last_call, dict(last["policy"]), rtol=0, atol=0)
+    assert report["metrics"]["reward"]["mean"] == best_reward
+    assert report["last_metrics"]["reward"]["mean"] == last_reward
+    saved = json.loads((out / "eval.json").read_text())
+    assert saved["best_checkpoint_frames"] == 2_000
 
 
 @pytest.mark.parametrize("killed", ["before_last_pt", "before_promotion"])
