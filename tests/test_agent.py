@@ -197,9 +197,42 @@ def test_recurrent_critic_depends_on_every_agent_and_its_order():
     td = observations((2,), 4)
     td["agents", "action"] = torch.rand(2, 4, 2)
     base = critic(td.clone())["agents", "state_action_value"]
-    changed = td.clone()
-    changed["agents", "action"][:, 0] += 1.0
-    assert not torch.allclose(critic(changed)["agents", "state_action_value"], base)
+    for agent in range(4):
+        for key in ("observation", "action"):
+            changed = td.clone()
+            changed["agents", key][:, agent] += 1.0
+            value = critic(changed)["agents", "state_action_value"]
+            assert not torch.allclose(value, base), (agent, key)
+    # Eq. 8 reads the agents as a sequence: its order matters.
+    reordered = td.clone()
+    for key in ("observation", "action"):
+        reordered["agents", key] = td["agents", key][:, [1, 0, 3, 2]]
+    assert not torch.allclose(critic(reordered)["agents", "state_action_value"], base)
+
+
+def test_one_recurrent_critic_serves_every_team_size():
+    torch.manual_seed(0)
+    critic = RecurrentCentralCritic(OBS_DIM, 2)
+    for n_agents in (1, 3, 4, 10):
+        td = observations((3,), n_agents)
+        td["agents", "action"] = torch.rand(3, n_agents, 2)
+        value = critic(td)["agents", "state_action_value"]
+        assert value.shape == (3, n_agents, 1) and torch.isfinite(value).all()
+
+
+def test_continuous_actions_map_tanh_onto_the_specs_bounds():
+    """``low + (tanh(x) + 1) / 2 * (high - low)`` per dimension: PettingZoo's continuous
+    actions lie in [0, 1], not VMAS's [-1, 1]."""
+    torch.manual_seed(0)
+    spec = Bounded(
+        low=torch.tensor([0.0, -2.0]).expand(4, 2), high=torch.tensor([1.0, 2.0]).expand(4, 2)
+    )
+    actor = CDCActor(OBS_DIM, spec, message_dim=16)
+    td = actor(observations((5,), 4))
+    action, x = td["agents", "action"], td["agents", "action_preactivation"]
+    low, high = torch.tensor([0.0, -2.0]), torch.tensor([1.0, 2.0])
+    torch.testing.assert_close(action, low + (torch.tanh(x) + 1) / 2 * (high - low))
+    assert (action[..., 0] >= 0).all() and (action[..., 0] <= 1).all()
 
 
 def test_recurrent_critic_shuffles_only_in_training():
@@ -272,6 +305,16 @@ def test_q_and_strengths_stay_float32_under_bfloat16_autocast():
     _, exact_strength = graph(observation)
     assert torch.allclose(value, exact_value, atol=0.05)
     assert torch.allclose(strength, exact_strength, atol=0.02)
+    # Exactly float32 arithmetic on the autocast inputs, not bfloat16 arithmetic cast afterwards
+    # (which gives float32 tensors within the tolerances above too).
+    expected_strength = torch.sigmoid(graph.strength_net(messages.float())).squeeze(-1)
+    expected_strength = expected_strength * (1 - torch.eye(4))
+    torch.testing.assert_close(strength, expected_strength, rtol=0, atol=1e-6)
+    seen = {}
+    critic.head.register_forward_hook(lambda m, inputs, output: seen.update(x=inputs[0], y=output))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        critic(observation, action)
+    torch.testing.assert_close(seen["y"], critic.head(seen["x"].float()), rtol=0, atol=1e-6)
 
 
 def test_float32_islands_leave_a_float64_module_in_float64():

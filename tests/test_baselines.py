@@ -55,6 +55,17 @@ def test_cdc_ablation_switches(tmp_path, flags):
     name = flags[0].lstrip("-").replace("-", "_")
     expected = type(config[name])(flags[1])
     assert config[name] == expected
+    # ... and the recipe built from that record (what a resume trains) is the ablation.
+    from torchrl_cdc.modules import MessageWeighting, MLPQNetwork
+
+    recipe = cli.trainer_from_flags(["cdc"], ["--resume", str(out)]).recipe
+    (weighting,) = [m for m in recipe.actor.modules() if isinstance(m, MessageWeighting)]
+    assert weighting.weighting == (flags[1] if flags[0] == "--weighting" else "heat")
+    if "--fixed-time" in flags:
+        assert weighting.p == 2.0
+    assert weighting.delta == (0.01 if flags[0] == "--delta" else 0.05)
+    mlp_critics = [m for m in recipe.critic.modules() if isinstance(m, MLPQNetwork)]
+    assert len(mlp_critics) == (flags[0] == "--critic")
     if flags[0] == "--critic":
         # An MLP-critic policy still runs with another team size (its critic is not needed),
         # and the loaded run reports the config it was trained with.
