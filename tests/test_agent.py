@@ -99,6 +99,44 @@ def test_actor_variants_stay_permutation_equivariant_and_use_own_observation(spe
     assert first.in_features == 16 + OBS_DIM
 
 
+@pytest.mark.parametrize("self_loops", [False, True])
+def test_pairwise_graph_matches_eqs_1_and_2_pair_by_pair(self_loops):
+    """Against a loop over ordered pairs: ``c_uv = phi_c(act(A o_u + B o_v + b) + act(A o_v +
+    B o_u + b))`` (Eq. 1, symmetric by the pooling) and ``s_uv = sigmoid(phi_s(c_uv))`` (Eq. 2),
+    ``s_uu = 0`` unless self-loops are asked for."""
+    torch.manual_seed(0)
+    graph = PairwiseGraph(OBS_DIM, message_dim=8, hidden_sizes=(16, 16), self_loops=self_loops)
+    observation = torch.randn(3, 5, OBS_DIM)
+    messages, strength = graph(observation)
+    act = graph.first_activation
+    for u in range(5):
+        for v in range(5):
+            o_u, o_v = observation[:, u], observation[:, v]
+            pooled = act(graph.receiver_layer(o_u) + graph.sender_layer(o_v)) + act(
+                graph.receiver_layer(o_v) + graph.sender_layer(o_u)
+            )
+            c_uv = graph.message_net(pooled)
+            torch.testing.assert_close(messages[:, u, v], c_uv)
+            s_uv = torch.sigmoid(graph.strength_net(c_uv)).squeeze(-1)
+            if u == v and not self_loops:
+                s_uv = torch.zeros_like(s_uv)
+            torch.testing.assert_close(strength[:, u, v], s_uv)
+
+
+def test_an_agent_acts_on_the_others_observations_only_through_communication():
+    """With the heat kernel an agent's action moves when another agent's observation does
+    (Eq. 6 mixes their messages); with ``"self"`` (no communication) it does not."""
+    torch.manual_seed(0)
+    td = observations((4,), 4)
+    moved = td.clone()
+    moved["agents", "observation"][:, 3] += 1.0
+    for weighting, communicates in (("heat", True), ("self", False)):
+        actor = CDCActor(OBS_DIM, continuous_spec(4), message_dim=16, weighting=weighting)
+        before = actor(td.clone())["agents", "action"][:, :3]
+        after = actor(moved.clone())["agents", "action"][:, :3]
+        assert (not torch.allclose(before, after)) == communicates, weighting
+
+
 def test_graph_builder_rejects_wrong_observation_size():
     builder = GraphBuilder(OBS_DIM)
     with pytest.raises(ValueError, match="last dimension"):

@@ -82,11 +82,12 @@ def test_sigkill_at_a_random_point_then_resume_finishes_the_run(tmp_path):
         assert time.monotonic() < deadline, "no checkpoint within 120 s"
         time.sleep(0.05)
     time.sleep(random.uniform(0.0, 1.5))
-    if process.poll() is None:
-        process.send_signal(signal.SIGKILL)
+    process.send_signal(signal.SIGKILL)
     process.wait(timeout=30)
+    assert process.returncode == -signal.SIGKILL, "the run ended before it could be killed"
     killed = load_checkpoint(out / "checkpoints" / "last.pt")
-    assert 0 < killed["frames_done"] <= frames
+    assert 0 < killed["frames_done"] < frames
+    assert not (out / "eval.json").exists()
 
     report = cli.main(["cdc"], "test", ["--resume", str(out)])
     assert report["frames"] == frames
