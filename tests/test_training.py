@@ -748,3 +748,20 @@ def test_a_run_killed_in_its_final_evaluation_resumes_past_its_budget(tmp_path):
     (out / "eval.json").unlink()  # killed during the final evaluation
     report = cli.main(["cdc"], "test", ["--resume", str(out)])
     assert report["frames"] == 3_000 and (out / "eval.json").is_file()
+
+
+def test_the_training_return_is_the_mean_over_the_episodes_that_ended_in_the_batch():
+    """``train/episode_return`` (the learning curve's training series): each finished
+    episode's summed reward averaged over agents, then over the episodes that ended."""
+    from tensordict import TensorDict
+
+    from torchrl_cdc.training.trainer import _finished_episode_return
+
+    episode_reward = torch.tensor([[1.0, 3.0], [10.0, 20.0], [-4.0, -6.0]]).reshape(3, 1, 2, 1)
+    done = torch.tensor([True, False, True]).reshape(3, 1, 1)
+    batch = TensorDict(
+        {("next", "done"): done, ("next", "agents", "episode_reward"): episode_reward}, [3, 1]
+    )
+    assert _finished_episode_return(batch) == pytest.approx((2.0 + -5.0) / 2)
+    batch["next", "done"] = torch.zeros_like(done)
+    assert _finished_episode_return(batch) is None
