@@ -11,6 +11,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_cdc.modules import (
     CDCActor,
     GraphBuilder,
+    MessageWeighting,
     MLPCentralCritic,
     PairwiseGraph,
     PolicyHead,
@@ -94,9 +95,22 @@ def test_actor_variants_stay_permutation_equivariant_and_use_own_observation(spe
     head = actor[-1]
     assert ("agents", "observation") in head.in_keys
     assert_permutation_equivariant(actor, observations((3,), 4, seed=2), [2, 0, 3, 1])
-    # The head's first layer takes [m_u, o_u].
+    # The head's first layer takes [m_u, o_u], and reads o_u: with every message held at zero,
+    # an agent's action still follows its own observation.
     first = next(m for m in head.modules() if isinstance(m, torch.nn.Linear))
     assert first.in_features == 16 + OBS_DIM
+    weighting = next(m for m in actor.modules() if isinstance(m, MessageWeighting))
+    weighting.register_forward_hook(
+        lambda module, inputs, output: (torch.zeros_like(output[0]), *output[1:])
+    )
+    td = observations((3,), 4, seed=2)
+    moved = td.clone()
+    moved["agents", "observation"][:, 0] += 1.0
+    key = ("agents", "action_preactivation" if spec_fn is continuous_spec else "logits")
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        before, after = actor(td)[key], actor(moved)[key]
+    assert not torch.allclose(before[:, 0], after[:, 0])
+    torch.testing.assert_close(before[:, 1:], after[:, 1:])
 
 
 @pytest.mark.parametrize("self_loops", [False, True])

@@ -251,6 +251,13 @@ def test_ippo_heat_kernel_example_policy_communicates():
         batch = env.rollout(2, policy=policy)
     assert batch["agents", "action"].shape == (2, 2, 3, 2)
     assert ("agents", "pairwise_message") not in batch.keys(include_nested=True)
+    # Another agent's observation reaches an agent's action distribution (through H).
+    td = env.reset()
+    moved = td.clone()
+    moved["agents", "observation"][:, 2] += 1.0
+    with torch.no_grad():
+        before, after = policy(td.clone()), policy(moved)
+    assert not torch.allclose(before["agents", "loc"][:, :2], after["agents", "loc"][:, :2])
 
 
 def test_docs_reuse_example_runs():
