@@ -95,7 +95,7 @@ def test_discrete_actions_run(tmp_path):
     assert (out / "eval.json").is_file()
 
 
-def _train_until_killed(out: Path, monkeypatch) -> None:
+def _train_until_killed(out: Path, monkeypatch, *extra: str) -> None:
     """A 4,000-frame tiny run interrupted during the update after 2,000 frames."""
     from torchrl_cdc.algorithms.cdc import CDCRecipe
 
@@ -109,7 +109,7 @@ def _train_until_killed(out: Path, monkeypatch) -> None:
     with monkeypatch.context() as patch:
         patch.setattr(CDCRecipe, "learn", dying_learn)
         with pytest.raises(SystemExit, match="^130$"):
-            cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
+            cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000", *extra))
 
 
 def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
@@ -138,6 +138,41 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
             int(state["step"]) for state in (killed["recipe"][optimizer]["state"].values())
         }
         assert steps == {step + updates_since for step in steps_killed}
+
+
+def test_a_run_saved_without_its_buffer_resumes_on_an_empty_one_and_says_so(
+    tmp_path, monkeypatch, capsys
+):
+    out = tmp_path / "run"
+    _train_until_killed(out, monkeypatch, "--no-save-buffer")
+    assert "replay_buffer" not in load_checkpoint(out / "checkpoints" / "last.pt")
+    capsys.readouterr()
+    trainer = cli.trainer_from_flags(["cdc"], ["--resume", str(out)])
+    assert "holds no replay buffer" in capsys.readouterr().err
+    assert len(trainer.recipe.replay_buffer) == 0
+    assert cli.main(["cdc"], "test", ["--resume", str(out)])["frames"] == 4_000
+
+
+def test_a_run_with_its_buffer_in_the_legacy_file_resumes_with_that_buffer(tmp_path, monkeypatch):
+    from torchrl_cdc.training.buffer_io import replay_buffer_state
+    from torchrl_cdc.training.checkpoint import save_checkpoint
+
+    out = tmp_path / "run"
+    _train_until_killed(out, monkeypatch)
+    # The layout of runs checkpointed before the buffer moved into last.pt.
+    last = out / "checkpoints" / "last.pt"
+    state = load_checkpoint(last)
+    buffer = state.pop("replay_buffer")
+    assert buffer["size"] > 0
+    legacy = out / "checkpoints" / "replay_buffer.pt"
+    save_checkpoint(legacy, buffer)
+    save_checkpoint(last, state)
+
+    restored = cli.trainer_from_flags(["cdc"], ["--resume", str(out)]).recipe.replay_buffer
+    torch.testing.assert_close(replay_buffer_state(restored), buffer, rtol=0, atol=0)
+    cli.main(["cdc"], "test", ["--resume", str(out)])
+    # The buffer now lives in last.pt, so the old file goes.
+    assert "replay_buffer" in load_checkpoint(last) and not legacy.exists()
 
 
 def test_baseline_resume_reads_its_algorithm_from_the_run(tmp_path, capsys):
