@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
-from torchrl_cdc.training import cli
+from torchrl_cdc.training import cli, load_run, make_run_env
 
 
 @pytest.mark.parametrize("algorithm", ["maddpg", "ippo"])
@@ -31,8 +32,16 @@ def test_baseline_tiny_run(tmp_path, algorithm, actions):
     )
     assert report["algorithm"] == algorithm
     saved = json.loads((out / "eval.json").read_text())
-    assert saved["metrics"]["reward"]["mean"] < 0
-    assert (out / "checkpoints" / "best.pt").is_file()
+    assert saved["algorithm"] == algorithm and saved["frames"] == report["frames"] >= 3_000
+    assert all(math.isfinite(v["mean"]) for v in saved["metrics"].values()), saved["metrics"]
+    # The kept policy acts in the run's own action space: (straight-through, float) one-hot
+    # choices of VMAS's 5 moves, or forces within the bounds.
+    env = make_run_env(out, 2, seed=0)
+    action = env.rollout(3, load_run(out, env).policy)["agents", "action"].detach()
+    if actions == "discrete":
+        assert ((action == 0) | (action == 1)).all() and (action.sum(-1) == 1).all()
+    else:
+        assert env.full_action_spec["agents", "action"].is_in(action[:, 0])
 
 
 @pytest.mark.parametrize(
