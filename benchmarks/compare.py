@@ -772,21 +772,30 @@ def run_pending(
             pool.submit(run_claimed, run, runs_dir, extra, extend, threads): run for run in pending
         }
         for future in as_completed(futures):
-            name = run_name(*futures[future])
-            try:
-                record = future.result()
-            except RunClaimed as claimed:
-                print(f"skipped: {claimed}")
-                continue
-            except Exception as error:  # noqa: BLE001 - one failed run must not stop the grid
-                print(f"{name}: failed ({_describe(error)})")
-                failed.append(name)
-                continue
-            if record is None:
-                print(f"{name}: already recorded by another process")
-                continue
-            append_record(record)
+            _settle(run_name(*futures[future]), future.result, failed)
     return failed
+
+
+def _settle(
+    name: str, outcome: Callable[[], dict | None], failed: list[str], log: Path | None = None
+) -> None:
+    """Record one run's outcome: append its record, or say why there is none (claimed by
+    another process, recorded by one, or failed, then with the last lines of its ``log``)."""
+    try:
+        record = outcome()
+    except Exception as error:  # noqa: BLE001 - one failed run must not stop the grid
+        cause = getattr(error, "cause", None) or error  # a Ray task's own exception
+        if isinstance(cause, RunClaimed):
+            print(f"skipped: {cause}")
+            return
+        where = "" if log is None else f"; trainer output in {log}{_tail(log)}"
+        print(f"{name}: failed ({_describe(cause)}){where}")
+        failed.append(name)
+        return
+    if record is None:
+        print(f"{name}: already recorded by another process")
+        return
+    append_record(record)
 
 
 def _describe(error: BaseException) -> str:
@@ -850,22 +859,12 @@ def run_pending_on_ray(
         ready, remaining = ray.wait(remaining, num_returns=1)
         run = futures[ready[0]]
         name = run_name(*run)
-        try:
-            trained = ray.get(ready[0])
-            record = None if trained is None else make_record(trained, *run, extra)
-        except Exception as error:  # noqa: BLE001 - one failed run must not stop the grid
-            cause = getattr(error, "cause", None) or error  # a task's own exception
-            if isinstance(cause, RunClaimed):
-                print(f"skipped: {cause}")
-                continue
-            log = runs_dir / f"{name}.log"
-            print(f"{name}: failed ({_describe(cause)}); trainer output in {log}{_tail(log)}")
-            failed.append(name)
-            continue
-        if record is None:
-            print(f"{name}: already recorded by another process")
-            continue
-        append_record(record)
+
+        def outcome(done=ready[0], run=run) -> dict | None:
+            trained = ray.get(done)
+            return None if trained is None else make_record(trained, *run, extra)
+
+        _settle(name, outcome, failed, log=runs_dir / f"{name}.log")
     return failed
 
 
