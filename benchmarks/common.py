@@ -19,6 +19,8 @@ from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file, run_directory
 
 RESULTS = Path(__file__).resolve().parent / "results"
+# One line per finished grid run, appended by compare.py and read by report.py.
+RECORDS = RESULTS / "runs.jsonl"
 
 
 def cpu_model() -> str | None:

@@ -41,12 +41,12 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
+from common import RECORDS, RESULTS
+
 from torchrl_cdc.training.checkpoint import save_policy
 from torchrl_cdc.training.cli import positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "benchmarks" / "results"
-RECORDS = RESULTS / "runs.jsonl"
 # Written into a run that continues a shorter one (``--extend``), naming that run.
 EXTENDED_FROM = "extended_from.txt"
 

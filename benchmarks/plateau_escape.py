@@ -24,7 +24,7 @@ from torchrl_cdc.training.loggers import read_curves
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, write_result  # noqa: E402
+from common import RECORDS, RESULTS, write_result  # noqa: E402
 
 
 def escape_frame(curves_csv: Path, threshold: float) -> int | None:
@@ -68,8 +68,7 @@ def main() -> None:
     parser.add_argument("--n-agents", type=int, default=4)
     parser.add_argument("--threshold", type=float, default=-12.0, help="greedy reward to beat")
     args = parser.parse_args()
-    records_file = RESULTS / "runs.jsonl"
-    records = [json.loads(line) for line in records_file.read_text().splitlines() if line.strip()]
+    records = [json.loads(line) for line in RECORDS.read_text().splitlines() if line.strip()]
     summary = escape_frames(records, RESULTS / "runs", args.scenario, args.n_agents, args.threshold)
     if not summary:
         raise SystemExit(f"no records for {args.scenario} with {args.n_agents} agents")

@@ -25,14 +25,13 @@ import shlex
 import statistics
 import sys
 from collections import defaultdict
-from pathlib import Path
+
+from common import RECORDS, RESULTS
 
 from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
 from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.loggers import read_curves
 
-RESULTS = Path(__file__).resolve().parent / "results"
-RECORDS = RESULTS / "runs.jsonl"
 PAPER_CDC = {
     ("navigation", 3): "reward −39.16 ± 4.77, collisions 0.56 ± 0.19, distance 0.4 ± 1.66",
     ("formation", 4): "reward −4.22 ± 1.46, time 11.82 ± 5.49, success 0.99 ± 0.12",
