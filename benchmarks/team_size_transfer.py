@@ -19,7 +19,6 @@ per run, in the layout of the paper's table). Takes about a minute per run with 
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -33,7 +32,7 @@ from torchrl_cdc.analysis.transfer import (  # noqa: E402
     team_size_transfer,
     transfer_table_markdown,
 )
-from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
+from torchrl_cdc.training.checkpoint import save_json  # noqa: E402
 from torchrl_cdc.training.cli import run_directory  # noqa: E402
 from torchrl_cdc.training.trainer import code_version  # noqa: E402
 
@@ -102,7 +101,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
 def write(payload: dict, reports: list[dict], out: Path) -> None:
     """The JSON payload at ``out`` and the Markdown tables beside it."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_text(out, json.dumps(payload, indent=2) + "\n")
+    save_json(out, payload)
     header = (
         "# Team-size transfer (paper Appendix A)\n\n"
         "Greedy policies evaluated with other team sizes than they were trained with; "

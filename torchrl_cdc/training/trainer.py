@@ -515,12 +515,12 @@ class Trainer:
             )
             saved["train"][name] = new
             changed = True
-        code_changes = saved.setdefault("code_changes", [])
+        code_changes = saved.get("code_changes", [])
         previous_code = (
             code_changes[-1]["to_code_version"] if code_changes else saved["code_version"]
         )
         if self.code_version != previous_code:
-            code_changes.append(
+            saved.setdefault("code_changes", []).append(
                 {
                     "at_frames": self.frames_done,
                     "from_code_version": previous_code,
@@ -528,8 +528,6 @@ class Trainer:
                 }
             )
             changed = True
-        elif not code_changes:
-            del saved["code_changes"]
         finished = self.out_dir / "eval.json"
         if self.config.frames > self.frames_done and finished.is_file():
             # An extension keeps the shorter budget's result, and until it finishes, no
