@@ -18,7 +18,25 @@ import torch
 from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file, run_directory
 
-RESULTS = Path(__file__).resolve().parent / "results"
+# This repository's results, as committed.
+COMMITTED_RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS_VARIABLE = "TORCHRL_CDC_RESULTS"
+
+
+def results_folder() -> Path:
+    """Where the scripts read and write results: the committed ones, or the folder that
+    ``TORCHRL_CDC_RESULTS`` names. A folder of one's own is how to rerun a row of the tables
+    instead of reading it: ``compare.py`` skips only the runs recorded where it records."""
+    chosen = os.environ.get(RESULTS_VARIABLE)
+    if not chosen:
+        return COMMITTED_RESULTS
+    folder = Path(chosen).expanduser().absolute()
+    if folder.exists() and not folder.is_dir():
+        raise SystemExit(f"{RESULTS_VARIABLE}={chosen} is a file, not a folder")
+    return folder
+
+
+RESULTS = results_folder()
 # One line per finished grid run, appended by compare.py and read by report.py.
 RECORDS = RESULTS / "runs.jsonl"
 

@@ -22,6 +22,15 @@ is checked and appended). The kernel releases a lock when its holder dies, on a 
 
     python benchmarks/compare.py --algorithms cdc maddpg ippo-norm-adv --scenarios formation
     python benchmarks/compare.py --algorithms cdc-softmax cdc-mean cdc-knn cdc-mlp-critic
+
+The rows of the committed tables are all recorded, so their commands find nothing to train
+here. To rerun rows rather than read them, name a results folder of your own in
+``TORCHRL_CDC_RESULTS``: the records, the runs' copies and ``report.py``'s pages go there, the
+committed ones stay as they are, and only the runs recorded there count as done:
+
+    export TORCHRL_CDC_RESULTS=~/cdc_results
+    python benchmarks/compare.py --algorithms cdc --scenarios formation --seeds 0
+    python benchmarks/report.py
 """
 
 from __future__ import annotations

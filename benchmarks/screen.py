@@ -26,7 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import compare  # noqa: E402
-from common import RESULTS, write_result  # noqa: E402
+from common import COMMITTED_RESULTS, RESULTS, write_result  # noqa: E402
 from plateau_escape import escape_frame  # noqa: E402
 
 from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
@@ -181,10 +181,10 @@ PLATEAU_THRESHOLD = {"formation": -12.0, "line": -12.0}
 # The records made before the shapes changed are, setting for setting, ``cdc-paper-shapes``
 # runs, and those made before the schedule changed ``cdc-10-updates-per-1000-frames`` runs
 # and its one-change rows: the screen reads them instead of training them again.
-SCHEDULE_ARCHIVE = RESULTS / "archive" / "runs_v4_ten_updates_per_1000_frames"
-GRID_ARCHIVE = RESULTS / "archive" / "runs_v5_time_step_0_05"
+SCHEDULE_ARCHIVE = COMMITTED_RESULTS / "archive" / "runs_v4_ten_updates_per_1000_frames"
+GRID_ARCHIVE = COMMITTED_RESULTS / "archive" / "runs_v5_time_step_0_05"
 ARCHIVED = {
-    "cdc-paper-shapes": (RESULTS / "archive" / "runs_v3_deep_phis_raw_critic", "cdc"),
+    "cdc-paper-shapes": (COMMITTED_RESULTS / "archive" / "runs_v3_deep_phis_raw_critic", "cdc"),
     "cdc-10-updates-per-1000-frames": (SCHEDULE_ARCHIVE, "cdc"),
     **{f"{name}-10-per-1000": (SCHEDULE_ARCHIVE, name) for name in compare.EARLIER_SCHEDULE},
     "cdc-time-step0.05": (GRID_ARCHIVE, "cdc"),

@@ -511,3 +511,33 @@ def test_recorded_runs_collected_without_their_policy_get_it_from_the_same_run(t
     assert set(state) == {"policy", "frames_done"} and state["frames_done"] == 7
     assert not (compare.RESULTS / "runs" / "retrained" / "checkpoints").exists()
     assert compare.save_missing_policies(runs_dir) == []  # nothing left to save
+
+
+def test_a_results_folder_of_ones_own_reruns_committed_rows_and_leaves_them_as_they_are(tmp_path):
+    import os
+    import subprocess
+
+    def run(script: str, *flags: str, results: Path | None = None):
+        env = {key: value for key, value in os.environ.items() if key != "TORCHRL_CDC_RESULTS"}
+        if results is not None:
+            env["TORCHRL_CDC_RESULTS"] = str(results)
+        command = [sys.executable, f"benchmarks/{script}", *flags]
+        return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True)
+
+    row = ["--algorithms", "cdc", "--scenarios", "formation", "--n-agents", "4", "--seeds", "0"]
+    committed = run("compare.py", *row, "--dry-run")
+    assert committed.returncode == 0 and committed.stdout.startswith("0 pending runs")
+    own = run("compare.py", *row, "--dry-run", results=tmp_path / "mine")
+    assert own.returncode == 0, own.stderr
+    assert own.stdout.splitlines()[:2] == ["1 pending runs", "  cdc_formation_N4_s0"]
+
+    page = ROOT / "benchmarks" / "results" / "README.md"
+    before = page.read_bytes()
+    report = run("report.py", results=tmp_path / "mine")
+    assert report.returncode == 0, report.stderr
+    assert "from 0 runs" in report.stdout and (tmp_path / "mine" / "README.md").is_file()
+    assert page.read_bytes() == before
+
+    (tmp_path / "a_file").write_text("")
+    refused = run("compare.py", *row, "--dry-run", results=tmp_path / "a_file")
+    assert refused.returncode != 0 and "is a file, not a folder" in refused.stderr
