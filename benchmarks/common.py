@@ -41,6 +41,13 @@ RESULTS = results_folder()
 RECORDS = RESULTS / "runs.jsonl"
 
 
+def read_records(path: Path) -> list[dict]:
+    """The records of a ``runs.jsonl``, one JSON object per line; none if it does not exist."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
 def cpu_model() -> str | None:
     """The CPU's name from ``/proc/cpuinfo`` (Linux), else ``None``."""
     try:

@@ -50,7 +50,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
-from common import RECORDS, RESULTS
+from common import RECORDS, RESULTS, read_records
 
 from torchrl_cdc.training.checkpoint import save_policy
 from torchrl_cdc.training.cli import positive_int
@@ -243,9 +243,7 @@ def run_name(
 
 
 def load_records() -> list[dict]:
-    if not RECORDS.exists():
-        return []
-    return [json.loads(line) for line in RECORDS.read_text().splitlines() if line.strip()]
+    return read_records(RECORDS)
 
 
 def recorded() -> set[str]:

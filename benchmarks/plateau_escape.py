@@ -14,7 +14,6 @@ that never crosses the threshold is listed with ``null``.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 from collections import defaultdict
@@ -24,7 +23,7 @@ from torchrl_cdc.training.loggers import read_curves
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RECORDS, RESULTS, write_result  # noqa: E402
+from common import RECORDS, RESULTS, read_records, write_result  # noqa: E402
 
 
 def escape_frame(curves_csv: Path, threshold: float) -> int | None:
@@ -68,8 +67,9 @@ def main() -> None:
     parser.add_argument("--n-agents", type=int, default=4)
     parser.add_argument("--threshold", type=float, default=-12.0, help="greedy reward to beat")
     args = parser.parse_args()
-    records = [json.loads(line) for line in RECORDS.read_text().splitlines() if line.strip()]
-    summary = escape_frames(records, RESULTS / "runs", args.scenario, args.n_agents, args.threshold)
+    summary = escape_frames(
+        read_records(RECORDS), RESULTS / "runs", args.scenario, args.n_agents, args.threshold
+    )
     if not summary:
         raise SystemExit(f"no records for {args.scenario} with {args.n_agents} agents")
     name = f"plateau_escape_{args.scenario}_N{args.n_agents}.json"

@@ -27,7 +27,7 @@ import statistics
 import sys
 from collections import defaultdict
 
-from common import RECORDS, RESULTS
+from common import RECORDS, RESULTS, read_records
 
 from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
 from torchrl_cdc.training.checkpoint import save_text
@@ -76,9 +76,7 @@ PROTOCOL_SEEDS = 3
 
 
 def load_records() -> list[dict]:
-    if not RECORDS.exists():
-        return []
-    return [json.loads(line) for line in RECORDS.read_text().splitlines() if line.strip()]
+    return read_records(RECORDS)
 
 
 def mean_std(values: list[float]) -> str:

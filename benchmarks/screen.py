@@ -18,7 +18,6 @@ penalty, (f) termination on success, (g) discrete actions.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
@@ -26,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import compare  # noqa: E402
-from common import COMMITTED_RESULTS, RESULTS, write_result  # noqa: E402
+from common import COMMITTED_RESULTS, RESULTS, read_records, write_result  # noqa: E402
 from plateau_escape import escape_frame  # noqa: E402
 
 from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
@@ -196,8 +195,7 @@ def screen_records() -> list[tuple[dict, Path]]:
     """Every usable record with its run's committed curves: current, then archived ones."""
     pairs = [(record, RESULTS / "runs" / record["run"]) for record in compare.load_records()]
     for variant, (folder, archived_variant) in ARCHIVED.items():
-        lines = folder.with_suffix(".jsonl").read_text().splitlines()
-        for record in map(json.loads, filter(str.strip, lines)):
+        for record in read_records(folder.with_suffix(".jsonl")):
             if record["variant"] == archived_variant:
                 pairs.append(({**record, "variant": variant}, folder / record["run"]))
     return pairs
