@@ -479,7 +479,7 @@ def make_record(
     frames: int,
     extra: list[str],
 ) -> dict:
-    """Copy a finished run's artefacts to ``benchmarks/results/runs/`` and build its record."""
+    """Copy a finished run's artefacts to ``RESULTS / "runs"`` and build its record."""
     name, out = trained["run"], Path(trained["out"])
     if not (out / "eval.json").is_file():
         raise FileNotFoundError(f"{name}: the trainer exited without writing {out / 'eval.json'}")
