@@ -69,6 +69,9 @@ PAPER_SCHEDULE = ["--frames-per-update", "100", "--batch-size", "1024"]
 # CDC's default schedule (``CDC_SCHEDULE``) as flags, for the recipes that default to the paper's.
 FOUR_UPDATES_OF_512 = ["--frames-per-update", "25", "--batch-size", "512"]
 
+# What compare.py sets for every run, by which it names, places and records the run.
+OWNED_FLAGS = ("--scenario", "--n-agents", "--seed", "--frames", "--out", "--resume")
+
 # variant name -> (entry point, flags)
 VARIANTS: dict[str, tuple[str, list[str]]] = {
     "cdc": ("train_cdc.py", []),
@@ -653,6 +656,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.runs_dir.exists() and not args.runs_dir.is_dir():
         parser.error(f"--runs-dir {args.runs_dir} is a file, not a folder")
     args.extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
+    owned = {*OWNED_FLAGS, *(f for v in args.algorithms for f in VARIANTS[v][1] if f[:2] == "--")}
+    clash = sorted({flag.partition("=")[0] for flag in args.extra} & owned)
+    if clash:
+        parser.error(
+            f"{', '.join(clash)} after -- would override what compare.py sets for each run (its "
+            "name and record would then describe another run): choose it with compare.py's own "
+            "options, or give the setting a variant of its own in VARIANTS"
+        )
     return args
 
 

@@ -465,6 +465,23 @@ def test_grid_sizes_and_budgets_must_be_positive_and_the_runs_dir_a_folder(tmp_p
     assert "is a file, not a folder" in capsys.readouterr().err
 
 
+def test_flags_after_the_dashes_may_not_override_what_names_and_records_a_run(capsys):
+    import pytest
+
+    compare = load_compare()
+    grid = ["--algorithms", "cdc-softmax", "--scenarios", "formation", "--seeds", "0"]
+    for flags, named in (
+        (["--seed", "3"], "--seed"),
+        (["--n-agents=8"], "--n-agents"),
+        (["--frames", "1000", "--out", "elsewhere"], "--frames, --out"),
+        (["--weighting", "mean"], "--weighting"),  # cdc-softmax's own flag
+    ):
+        with pytest.raises(SystemExit):
+            compare.parse_args([*grid, "--", *flags])
+        assert f"{named} after -- would override" in capsys.readouterr().err
+    assert compare.parse_args([*grid, "--", "--lr-actor", "3e-4"]).extra == ["--lr-actor", "3e-4"]
+
+
 def test_a_runs_folder_linked_into_the_checkout_is_recorded_relative(tmp_path, monkeypatch):
     compare = load_compare()
     repo, elsewhere = tmp_path / "repo", tmp_path / "elsewhere"
