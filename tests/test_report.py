@@ -295,3 +295,19 @@ def test_report_refuses_arguments_instead_of_rewriting_the_pages(tmp_path, capsy
         report.main(["--out", "elsewhere.md"])
     assert "unrecognized arguments: --out" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_a_page_report_py_did_not_write_is_not_replaced(tmp_path):
+    report = load_report(tmp_path)
+    (tmp_path / "runs.jsonl").write_text(json.dumps(record("cdc", 0, 1.0)) + "\n")
+    report.main([])
+    written = {page: (tmp_path / page).read_text() for page in report.PAGES}
+    report.main([])  # its own pages are rewritten
+    assert {page: (tmp_path / page).read_text() for page in report.PAGES} == written
+
+    own = tmp_path / "other_budgets.md"
+    own.write_text("# My notes\n\nnot a results page\n")
+    with pytest.raises(SystemExit, match="other_budgets.md exists and was not written"):
+        report.main([])
+    assert own.read_text() == "# My notes\n\nnot a results page\n"
+    assert (tmp_path / "README.md").read_text() == written["README.md"]  # nothing written
