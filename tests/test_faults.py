@@ -265,6 +265,22 @@ def test_resume_refuses_a_finished_run_without_its_training_state(
     assert _contents(copy) == before
 
 
+def test_resume_refuses_an_unfinished_run_whose_last_checkpoint_was_deleted(
+    finished_run, tmp_path, capsys
+):
+    """best.pt is promoted only with a last.pt, so a run holding it had a checkpoint: taking
+    it for one stopped before its first would train over its best policy."""
+    copy = tmp_path / "copy"
+    shutil.copytree(finished_run, copy)
+    (copy / "checkpoints" / "last.pt").unlink()
+    (copy / "eval.json").unlink()
+    before = _contents(copy)
+    with pytest.raises(SystemExit):
+        cli.main(["cdc"], "test", ["--resume", str(copy)])
+    assert "has checkpoints/best.pt but no checkpoints/last.pt" in capsys.readouterr().err
+    assert _contents(copy) == before
+
+
 @pytest.mark.parametrize("left", ["config.json", "curves.csv", "eval.json", "checkpoints/best.pt"])
 def test_a_new_run_refuses_a_folder_holding_any_part_of_a_run(finished_run, tmp_path, capsys, left):
     out = tmp_path / "out"

@@ -212,6 +212,14 @@ class Trainer:
                 "(checkpoints/last.pt; a results copy or a shipped policy), so there is nothing "
                 "to continue; train a new run with another --out"
             )
+        if (self.checkpoint_dir / "best.pt").is_file():
+            # best.pt is promoted only with a last.pt: this run had one, and lost it.
+            raise FileNotFoundError(
+                f"--resume: {self.out_dir} has checkpoints/best.pt but no checkpoints/last.pt, "
+                "so its training state is gone and it cannot be continued (training it again "
+                "from the start would replace best.pt); evaluate its best policy with "
+                "examples/evaluate.py, or train a new run with another --out"
+            )
         print(
             f"--resume: {self.out_dir} was stopped before its first checkpoint; "
             "training it from the start with its saved configuration"
