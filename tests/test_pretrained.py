@@ -90,3 +90,21 @@ def test_shipped_policies_still_solve_their_task(name):
     result = evaluate_run(pretrained.pretrained_run_dir(name), episodes=50)
     metric = trained["primary_metric"]
     assert result["metrics"][metric]["mean"] >= trained["metrics"][metric]["mean"] - 0.15
+
+
+@pytest.mark.parametrize("weights", ["another task's policy", "another algorithm's policy"])
+def test_a_checkpoint_that_does_not_fit_its_runs_configuration_is_named(tmp_path, weights):
+    import shutil
+
+    from torchrl_cdc.training import load_run, make_run_env
+    from torchrl_cdc.training.checkpoint import save_checkpoint
+
+    run = tmp_path / "formation_N4"
+    shutil.copytree(pretrained.pretrained_run_dir("formation_N4"), run)
+    best = run / "checkpoints" / "best.pt"
+    if weights == "another task's policy":  # Line's observation is smaller than Formation's
+        shutil.copy(pretrained.pretrained_run_dir("line_N4") / "checkpoints" / "best.pt", best)
+    else:
+        save_checkpoint(best, {"policy": {"actor.weight": torch.zeros(2, 2)}, "frames_done": 0})
+    with pytest.raises(ValueError, match=r"best.pt does not fit the cdc networks that .*config"):
+        load_run(run, make_run_env(run, 1, seed=0))

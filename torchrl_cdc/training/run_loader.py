@@ -110,6 +110,12 @@ def _check_task(run_dir: Path, train_config: TrainConfig, env: EnvBase) -> None:
         raise ValueError(f"{run_dir} was trained on {run_task}; it cannot act in a {env_task} env")
 
 
+def _brief(error: Exception, limit: int = 300) -> str:
+    """``load_state_dict``'s message (a key per line) on one line, cut to ``limit`` characters."""
+    text = " ".join(str(error).split())
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
 def load_run(
     run_dir: str | Path,
     env: EnvBase,
@@ -172,19 +178,26 @@ def load_run(
         # The fixed-size critic is not used by the policy; the returned config stays the run's.
         built_config = dataclasses.replace(algo_config, critic="lstm")
     recipe = ALGORITHMS[algorithm].recipe_cls(env, built_config, device=device)
+    mismatch = (
+        f"{path} does not fit the {algorithm} networks that {run_dir / 'config.json'} describes "
+        "(a checkpoint of another algorithm, or of other settings)"
+    )
     if with_recipe:
         if "recipe" not in state:
             raise ValueError(
                 f"{path} holds the policy only; the critic needs a training checkpoint"
             )
-        recipe.load_state_dict(state["recipe"])
+        try:
+            recipe.load_state_dict(state["recipe"])
+        except RuntimeError as error:
+            raise ValueError(f"{mismatch}: {_brief(error)}") from None
         if with_replay_buffer and state.get("replay_buffer"):
             restore_replay_buffer(recipe.replay_buffer, state["replay_buffer"])
     try:
         recipe.policy.load_state_dict(state["policy"])
     except RuntimeError as error:
         if n_agents == train_config.n_agents:
-            raise
+            raise ValueError(f"{mismatch}: {_brief(error)}") from None
         raise ValueError(
             f"{run_dir}'s policy (trained with {train_config.n_agents} agents) does not fit "
             f"{n_agents} agents on {train_config.scenario}: the task's observation size changes "
