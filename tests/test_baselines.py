@@ -209,6 +209,39 @@ def test_max_grad_norm_must_be_positive_and_inf_turns_clipping_off(algorithm):
     config_cls(max_grad_norm=math.inf).validate()
 
 
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("buffer_size", 0, "buffer_size must be positive"),
+        ("batch_size", -1, "batch_size must be positive"),
+        ("frames_per_update", 0, "frames_per_update must be positive"),
+        ("warmup_frames", -1, "warmup_frames must be >= 0"),
+    ],
+)
+@pytest.mark.parametrize("algorithm", ["cdc", "maddpg"])
+def test_the_replay_schedule_is_checked_before_anything_is_built(algorithm, field, value, message):
+    """A zero buffer failed inside the first update, leaving a run folder behind."""
+    from dataclasses import replace
+
+    from torchrl_cdc.algorithms import CDCConfig, MADDPGConfig
+
+    config = {"cdc": CDCConfig, "maddpg": MADDPGConfig}[algorithm]()
+    config.schedule = replace(config.schedule, **{field: value})
+    with pytest.raises(ValueError, match=message):
+        config.validate()
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("message_dim", 0), ("critic_hidden", 0), ("hidden_sizes", (64, 0))],
+)
+def test_cdc_network_sizes_must_be_positive(field, value):
+    from torchrl_cdc.algorithms import CDCConfig
+
+    with pytest.raises(ValueError, match=f"{field} must be positive"):
+        CDCConfig(**{field: value}).validate()
+
+
 def test_infinite_max_grad_norm_applies_the_raw_gradient():
     import math
 

@@ -106,13 +106,19 @@ class OffPolicySchedule:
     buffer_size: int = 1_000_000
     warmup_frames: int = 10_000
 
+    def validate(self) -> None:
+        for name in ("batch_size", "frames_per_update", "buffer_size"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.warmup_frames < 0:
+            raise ValueError(f"warmup_frames must be >= 0, got {self.warmup_frames}")
+
 
 class OffPolicyRecipe(Recipe):
     """A recipe with a replay buffer and a frames-per-update schedule."""
 
     def __init__(self, schedule: OffPolicySchedule, device: torch.device | str = "cpu") -> None:
-        if schedule.frames_per_update <= 0 or schedule.batch_size <= 0:
-            raise ValueError("frames_per_update and batch_size must be positive")
+        schedule.validate()
         self.schedule = schedule
         self.device = torch.device(device)
         self.replay_buffer = TensorDictReplayBuffer(

@@ -88,6 +88,12 @@ class CDCConfig(DeterministicActorCriticConfig):
             raise ValueError(f"delta must be in (0, 1), got {self.delta}")
         if not self.time_step > 0.0:
             raise ValueError(f"time_step must be positive, got {self.time_step}")
+        for name in ("message_dim", "critic_hidden"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("hidden_sizes", "strength_hidden_sizes", "critic_head_sizes"):
+            if any(size <= 0 for size in getattr(self, name)):
+                raise ValueError(f"{name} must be positive sizes, got {getattr(self, name)}")
 
 
 class CDCRecipe(DeterministicActorCriticRecipe):

@@ -46,6 +46,7 @@ class DeterministicActorCriticConfig:
         return asdict(self)
 
     def validate(self) -> None:
+        self.schedule.validate()
         if self.exploration not in EXPLORATIONS:
             raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {self.exploration!r}")
         if not 0.0 < self.tau <= 1.0 or not 0.0 <= self.gamma <= 1.0:
