@@ -43,9 +43,23 @@ RECORDS = RESULTS / "runs.jsonl"
 
 def read_records(path: Path) -> list[dict]:
     """The records of a ``runs.jsonl``, one JSON object per line; none if it does not exist."""
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return parse_records(path.read_text(), path) if path.exists() else []
+
+
+def parse_records(text: str, path: Path) -> list[dict]:
+    """The records in ``text``, read from ``path``; a damaged line is named, not skipped."""
+    records = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as error:
+            raise SystemExit(f"{path} line {number} is not a JSON record ({error})") from None
+        if not isinstance(record, dict) or "run" not in record:
+            raise SystemExit(f'{path} line {number} is not a run\'s record (no "run" in it)')
+        records.append(record)
+    return records
 
 
 def cpu_model() -> str | None:

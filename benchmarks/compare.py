@@ -50,7 +50,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
-from common import RECORDS, RESULTS, read_records
+from common import RECORDS, RESULTS, parse_records, read_records
 
 from torchrl_cdc.training.checkpoint import save_policy
 from torchrl_cdc.training.cli import positive_int
@@ -893,7 +893,7 @@ def append_record(record: dict) -> bool:
     with RECORDS.open("a+") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
         handle.seek(0)
-        if any(line.strip() and json.loads(line)["run"] == record["run"] for line in handle):
+        if any(done["run"] == record["run"] for done in parse_records(handle.read(), RECORDS)):
             print(f"{record['run']}: already recorded by another process")
             return False
         handle.write(json.dumps(record) + "\n")

@@ -558,3 +558,21 @@ def test_a_results_folder_of_ones_own_reruns_committed_rows_and_leaves_them_as_t
     (tmp_path / "a_file").write_text("")
     refused = run("compare.py", *row, "--dry-run", results=tmp_path / "a_file")
     assert refused.returncode != 0 and "is a file, not a folder" in refused.stderr
+
+
+def test_a_damaged_records_file_is_named_with_its_line(tmp_path):
+    import pytest
+
+    compare = load_compare()
+    compare.RECORDS = tmp_path / "runs.jsonl"
+    good = json.dumps({"run": "cdc_formation_N4_s0"})
+    for damaged, message in (
+        ('{"run": "cdc_line', "line 3 is not a JSON record"),
+        ('{"variant": "cdc"}', "line 3 is not a run's record"),
+    ):
+        compare.RECORDS.write_text(f"{good}\n\n{damaged}\n")
+        with pytest.raises(SystemExit, match=f"runs.jsonl {message}"):
+            compare.load_records()
+        with pytest.raises(SystemExit, match=f"runs.jsonl {message}"):
+            compare.append_record({"run": "cdc_formation_N4_s1"})
+        assert compare.RECORDS.read_text() == f"{good}\n\n{damaged}\n"  # nothing appended
