@@ -118,6 +118,12 @@ def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
 _json_file = output_file(".json")
 
 
+def result_file(text: str) -> Path:
+    """``--output`` of the scripts that write one JSON result: a name in the results folder
+    (where :func:`write_result` puts it) or an absolute path, refused before the work starts."""
+    return _json_file(str(RESULTS / text))
+
+
 def json_path(text: str) -> Path:
     """``--out`` of the scripts that write a JSON result and its Markdown page beside it: a
     ``.md`` there without the ``.json`` is not an earlier result's page, and is not replaced."""

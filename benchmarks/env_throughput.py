@@ -28,13 +28,13 @@ from torchrl.envs.transforms import RewardSum
 
 from torchrl_cdc.envs import SCENARIOS, make_env
 from torchrl_cdc.envs.assignment import min_cost_assignment
+from torchrl_cdc.training.cli import positive_int
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from common import write_result  # noqa: E402
+from common import result_file, write_result  # noqa: E402
 
-OUTPUT = ROOT / "benchmarks" / "results" / "env_throughput.json"
 TARGET_RATIO = 0.5
 REFERENCE = "simple_spread"
 
@@ -116,16 +116,16 @@ def measure_assignment(num_problems: int, repeats: int) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
-    parser.add_argument("--num-envs", type=int, default=1024)
-    parser.add_argument("--steps", type=int, default=25, help="timed steps per repeat")
+    parser.add_argument("--n-agents", type=positive_int, nargs="+", default=[4, 10])
+    parser.add_argument("--num-envs", type=positive_int, default=1024)
+    parser.add_argument("--steps", type=positive_int, default=25, help="timed steps per repeat")
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--repeats", type=positive_int, default=7)
+    parser.add_argument("--threads", type=positive_int, default=1, help="torch intra-op threads")
     parser.add_argument(
         "--paths", choices=("torchrl", "vmas"), nargs="+", default=["torchrl", "vmas"]
     )
-    parser.add_argument("--output", type=Path, default=OUTPUT)
+    parser.add_argument("--output", type=result_file, default="env_throughput.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 

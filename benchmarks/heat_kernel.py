@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from common import write_result  # noqa: E402
+from common import result_file, write_result  # noqa: E402
 from test_heat_kernel import reference_stable_heat_kernel  # noqa: E402
 
 from torchrl_cdc.analysis import rollout_run  # noqa: E402
@@ -56,7 +56,7 @@ from torchrl_cdc.modules.heat_kernel import (  # noqa: E402
     _stable_selection,
     default_times,
 )
-from torchrl_cdc.training.cli import run_directory  # noqa: E402
+from torchrl_cdc.training.cli import positive_int, run_directory  # noqa: E402
 
 TARGET_MS = {4: 10.0, 10: 40.0}
 TARGET_SPEEDUP = 100.0
@@ -139,12 +139,12 @@ def summary(times: list[float]) -> dict[str, float | list[float]]:
 
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
-    parser.add_argument("--batch", type=int, default=1024)
-    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--n-agents", type=positive_int, nargs="+", default=[4, 10])
+    parser.add_argument("--batch", type=positive_int, default=1024)
+    parser.add_argument("--repeats", type=positive_int, default=30)
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--reference-batch", type=int, default=1024)
-    parser.add_argument("--reference-repeats", type=int, default=3)
+    parser.add_argument("--reference-batch", type=positive_int, default=1024)
+    parser.add_argument("--reference-repeats", type=positive_int, default=3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--graphs-from",
@@ -153,8 +153,8 @@ def parse_args() -> argparse.Namespace:
         metavar="RUN",
         help="time on the strengths of these trained runs' policies instead of random graphs",
     )
-    parser.add_argument("--episodes", type=int, default=4, help="greedy episodes per run")
-    parser.add_argument("--output", help="result file name")
+    parser.add_argument("--episodes", type=positive_int, default=4, help="greedy episodes per run")
+    parser.add_argument("--output", type=result_file, help="result file name")
     parser.add_argument("--no-write", action="store_true", help="print only")
     return parser.parse_args()
 

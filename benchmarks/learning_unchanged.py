@@ -25,11 +25,12 @@ import statistics
 import sys
 from pathlib import Path
 
+from torchrl_cdc.training.cli import positive_int
 from torchrl_cdc.training.loggers import read_curves
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, write_result  # noqa: E402
+from common import RESULTS, result_file, write_result  # noqa: E402
 
 
 def eval_curve(run: str, frames: int, runs_dir: Path = RESULTS / "runs") -> dict[int, float]:
@@ -82,8 +83,8 @@ def main() -> None:
     parser.add_argument(
         "--reference", nargs="+", required=True, help="runs without it; the first has its seed"
     )
-    parser.add_argument("--frames", type=int, default=1_000_000)
-    parser.add_argument("--output", default="learning_unchanged.json")
+    parser.add_argument("--frames", type=positive_int, default=1_000_000)
+    parser.add_argument("--output", type=result_file, default="learning_unchanged.json")
     args = parser.parse_args()
     try:
         result = compare(args.candidate, args.reference, args.frames, RESULTS / "runs")

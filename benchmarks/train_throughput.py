@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import write_result  # noqa: E402
+from common import result_file, write_result  # noqa: E402
 
 from torchrl_cdc.algorithms import (  # noqa: E402
     CDCConfig,
@@ -35,6 +35,7 @@ from torchrl_cdc.algorithms import (  # noqa: E402
     OffPolicySchedule,
 )
 from torchrl_cdc.training import TrainConfig, Trainer  # noqa: E402
+from torchrl_cdc.training.cli import positive_int  # noqa: E402
 from torchrl_cdc.training.config import PRECISIONS  # noqa: E402
 
 TARGET_FPS = {4: 2_500, 10: 1_000}
@@ -85,17 +86,17 @@ def measure(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--n-agents", type=int, nargs="+", default=[4, 10])
-    parser.add_argument("--frames", type=int, default=30_000)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--n-agents", type=positive_int, nargs="+", default=[4, 10])
+    parser.add_argument("--frames", type=positive_int, default=30_000)
+    parser.add_argument("--repeats", type=positive_int, default=3)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--scenario", default="formation")
     parser.add_argument("--weighting", default="heat")
     parser.add_argument(
-        "--steps-per-batch", type=int, default=CDCRecipe.train_defaults["steps_per_batch"]
+        "--steps-per-batch", type=positive_int, default=CDCRecipe.train_defaults["steps_per_batch"]
     )
     parser.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=["float32"])
-    parser.add_argument("--output", default="train_throughput.json")
+    parser.add_argument("--output", type=result_file, default="train_throughput.json")
     args = parser.parse_args()
     setting = (args.device, args.scenario, args.weighting, args.steps_per_batch)
     rows = {}

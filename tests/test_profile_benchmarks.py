@@ -55,3 +55,36 @@ def test_profile_update_refuses_flags_it_would_ignore(monkeypatch, capsys):
         with pytest.raises(SystemExit):
             profiler.main()
         assert says in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "script, flags, message",
+    [
+        ("heat_kernel.py", ["--output", "{folder}"], "argument --output: must name a .json file"),
+        ("heat_kernel.py", ["--reference-batch", "0"], "argument --reference-batch: must be at"),
+        ("train_throughput.py", ["--repeats", "0"], "argument --repeats: must be at least 1"),
+        ("env_throughput.py", ["--output", "{folder}/x.txt"], "must name a .json file"),
+        (
+            "learning_unchanged.py",
+            ["--candidate", "a", "--reference", "b", "--output", "{folder}/file.json/x.json"],
+            "is a file, not a folder",
+        ),
+    ],
+)
+def test_timing_scripts_refuse_an_unusable_output_or_count_before_any_work(
+    tmp_path, script, flags, message
+):
+    """They used to fail after minutes of timing (a folder as --output, a median of nothing)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "file.json").write_text("")
+    root = Path(__file__).resolve().parents[1]
+    command = [sys.executable, f"benchmarks/{script}"]
+    command += [flag.format(folder=tmp_path) for flag in flags]
+    env = {**os.environ, "TORCHRL_CDC_RESULTS": str(tmp_path / "results")}
+    done = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.json"]  # nothing written
