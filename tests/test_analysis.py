@@ -115,7 +115,7 @@ def test_frame_steps():
     assert frame_steps(4, 0) == [0, 1, 2, 3]
 
 
-def test_analyse_communication_outputs(runs, tmp_path):
+def test_analyse_communication_outputs(runs, tmp_path, capsys):
     script = load_script("examples/analyse_communication.py")
     out = tmp_path / "analysis"
     argv = [str(runs["formation"]), "--episodes", "3", "--max-steps", "8", "--frames", "3"]
@@ -155,6 +155,14 @@ def test_analyse_communication_outputs(runs, tmp_path):
     script.main([*argv[:-1], "2", "--out", str(out)])
     expected = [f"frame_{step + 1:03d}.png" for step in frame_steps(8, 2)]
     assert sorted(p.name for p in (out / "frames").glob("frame_*.png")) == expected
+
+    # Another run or checkpoint is not drawn over this analysis.
+    drawn = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for other in ([str(runs["pack"]), *argv[1:]], [*argv, "--checkpoint", "last.pt"]):
+        with pytest.raises(SystemExit):
+            script.main([*other, "--out", str(out)])
+        assert "holds the analysis of" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == drawn
 
 
 def test_analyse_communication_refuses_bad_settings_before_writing(runs, tmp_path, capsys):

@@ -96,9 +96,10 @@ def analyse_communication(
         seed=seed,
         max_steps=max_steps,
     )
+    source = _source(run_dir, loaded, seed)
+    _check_same_analysis(out_dir / "graph.json", {**source, "n_agents": rollout.n_agents})
     # Only once the run has loaded, so that a mistyped run folder is not created.
     out_dir.mkdir(parents=True, exist_ok=True)
-    source = _source(run_dir, loaded, seed)
     written: dict[str, Any] = {}
     written.update(_write_frames(rollout, episode, out_dir, n_frames, gif, fps))
     mean_heat = rollout.mean_heat_kernel(episode)
@@ -110,6 +111,26 @@ def analyse_communication(
     (out_dir / "graph.json").write_text(json.dumps({**source, **graph}, indent=2) + "\n")
     written["graph_json"] = str(out_dir / "graph.json")
     return {"written": written, "degree_centrality": degrees}
+
+
+# What makes two analyses the same one, redrawn (episodes and seed may change).
+_ANALYSIS_IDENTITY = ("algorithm", "checkpoint", "checkpoint_frames", "n_agents")
+
+
+def _check_same_analysis(graph_json: Path, new: dict[str, Any]) -> None:
+    """Refuse to draw over the analysis of another run, checkpoint or team size."""
+    if not graph_json.is_file():
+        return
+    old = json.loads(graph_json.read_text())
+    same_run = Path(old.get("run", "")).name == Path(new["run"]).name
+    if not same_run or any(old.get(key) != new[key] for key in _ANALYSIS_IDENTITY):
+        raise ValueError(
+            f"{graph_json.parent} holds the analysis of {old.get('run')} "
+            f"({old.get('checkpoint')} at {old.get('checkpoint_frames')} frames, "
+            f"{old.get('n_agents')} agents), not of {new['run']} ({new['checkpoint']} at "
+            f"{new['checkpoint_frames']} frames, {new['n_agents']} agents): pick another "
+            "output folder, or remove that one to redraw it"
+        )
 
 
 def _source(run_dir: Path, loaded: LoadedRun, seed: int) -> dict[str, Any]:
