@@ -10,6 +10,9 @@ whose evaluation reward falls behind at each rung. The best configuration is wri
     python benchmarks/sweep.py --ray-address auto ...   # on a running cluster
     python benchmarks/sweep.py ... --resume             # continue an interrupted search
 
+A search that exists in ``--storage`` is continued with ``--resume`` and the flags it was
+started with (kept in ``<storage>/cdc_<task>_N<n>.flags.json``), never started over in it.
+
 Trials and their checkpoints live under ``--storage`` (default ``runs/sweeps``); on a cluster
 that must be storage every node sees.
 """
@@ -17,6 +20,7 @@ that must be storage every node sees.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
@@ -25,6 +29,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import RESULTS, write_page, write_result  # noqa: E402
+
+from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,8 +95,24 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
     for path in (args.storage, args.output_dir):
         if path.exists() and not path.is_dir():
             parser.error(f"{path} is a file, not a folder")
-    if args.resume and not (args.storage / experiment_name(args)).is_dir():
+    experiment = args.storage / experiment_name(args)
+    if args.resume and not experiment.is_dir():
         parser.error(f"--resume: no search {experiment_name(args)} in {args.storage}")
+    if not args.resume and experiment.exists():
+        # A new Tuner would write into it, and Ray's restore would then find the new search.
+        parser.error(
+            f"{experiment} holds a search already: continue it with --resume, or choose "
+            "another --storage"
+        )
+    started_with = flags_file(args)
+    if args.resume and started_with.is_file():
+        saved = json.loads(started_with.read_text())
+        if saved != base_flags(args):
+            # The trials that have not started yet would train with the new flags.
+            parser.error(
+                f"--resume: {experiment_name(args)} was started with {shlex.join(saved)}, not "
+                f"{shlex.join(base_flags(args))}: resume it with the same settings"
+            )
     try:
         _, train_config, _ = configs_from_flags(["cdc"], base_flags(args))
         train_config.validate()
@@ -100,6 +122,11 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
 
 def experiment_name(args: argparse.Namespace) -> str:
     return f"cdc_{args.scenario}_N{args.n_agents}"
+
+
+def flags_file(args: argparse.Namespace) -> Path:
+    """The flags every trial of the search was started with, beside Ray's experiment folder."""
+    return args.storage / f"{experiment_name(args)}.flags.json"
 
 
 def trainable(config: dict[str, Any], fixed: list[str]) -> None:
@@ -234,6 +261,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     args.extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
     check_args(parser, args)
+    if not args.resume:
+        flags_file(args).parent.mkdir(parents=True, exist_ok=True)
+        save_text(flags_file(args), json.dumps(base_flags(args)) + "\n")
     summary = summarise(run_search(args), args)
     stem = f"sweep_{args.scenario}_N{args.n_agents}"
     result = write_result(args.output_dir.resolve() / f"{stem}.json", summary)

@@ -178,6 +178,38 @@ def test_a_sweep_that_every_trial_would_fail_is_refused_before_ray_starts(
     assert not storage.exists() and not (tmp_path / "out").exists()
 
 
+def test_a_sweep_keeps_its_search_and_resumes_only_with_the_flags_it_started_with(
+    tmp_path, capsys, monkeypatch
+):
+    sweep = load("sweep")
+
+    class Started(Exception):
+        pass
+
+    def start(args):
+        raise Started
+
+    monkeypatch.setattr(sweep, "run_search", start)
+    storage = tmp_path / "storage"
+    argv = ["--storage", str(storage), "--output-dir", str(tmp_path / "out"), "--frames", "900"]
+    with pytest.raises(Started):
+        sweep.main(argv)
+    flags = json.loads((storage / "cdc_formation_N4.flags.json").read_text())
+    assert flags[flags.index("--frames") + 1] == "900"
+    (storage / "cdc_formation_N4").mkdir()  # what Ray's Tuner made of it
+    for again, message in (
+        (argv, "holds a search already: continue it with --resume"),
+        ([*argv[:-1], "800", "--resume"], "--resume: cdc_formation_N4 was started with"),
+        ([*argv, "--resume", "--", "--num-envs", "50"], "was started with"),
+    ):
+        with pytest.raises(SystemExit):
+            sweep.main(again)
+        assert message in capsys.readouterr().err
+    with pytest.raises(Started):
+        sweep.main([*argv, "--resume"])
+    assert json.loads((storage / "cdc_formation_N4.flags.json").read_text()) == flags
+
+
 def test_a_sweep_trial_restarted_in_its_folder_continues_its_run(tmp_path, monkeypatch):
     """``--resume`` of an errored search restarts its trials in their folders; the trial must
     continue the run there rather than be refused as a folder that already holds one."""
