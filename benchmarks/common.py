@@ -41,6 +41,22 @@ RESULTS = results_folder()
 RECORDS = RESULTS / "runs.jsonl"
 
 
+def clashing_flags(extra: list[str], owned: set[str]) -> list[str]:
+    """The flags among ``extra`` that set one of the ``owned`` flags, in any of the forms
+    argparse takes: ``--flag value``, ``--flag=value``, or a boolean's ``--no-flag``/``--flag``."""
+
+    def toggled(flag: str) -> str:
+        return "--" + flag[5:] if flag.startswith("--no-") else "--no-" + flag[2:]
+
+    given = {token.partition("=")[0] for token in extra if token.startswith("--")}
+    return sorted(flag for flag in given if flag in owned or toggled(flag) in owned)
+
+
+class DamagedRecords(ValueError):
+    """A line of a ``runs.jsonl`` is not a run's record. A ``ValueError``, so that a grid's
+    worker reports it as that run's failure; the scripts' entry points exit with it."""
+
+
 def read_records(path: Path) -> list[dict]:
     """The records of a ``runs.jsonl``, one JSON object per line; none if it does not exist."""
     return parse_records(path.read_text(), path) if path.exists() else []
@@ -55,9 +71,9 @@ def parse_records(text: str, path: Path) -> list[dict]:
         try:
             record = json.loads(line)
         except json.JSONDecodeError as error:
-            raise SystemExit(f"{path} line {number} is not a JSON record ({error})") from None
+            raise DamagedRecords(f"{path} line {number} is not a JSON record ({error})") from None
         if not isinstance(record, dict) or "run" not in record:
-            raise SystemExit(f'{path} line {number} is not a run\'s record (no "run" in it)')
+            raise DamagedRecords(f'{path} line {number} is not a run\'s record (no "run" in it)')
         records.append(record)
     return records
 

@@ -26,10 +26,12 @@ is checked and appended). The kernel releases a lock when its holder dies, on a 
 The rows of the committed tables are all recorded, so their commands find nothing to train
 here. To rerun rows rather than read them, name a results folder of your own in
 ``TORCHRL_CDC_RESULTS``: the records, the runs' copies and ``report.py``'s pages go there, the
-committed ones stay as they are, and only the runs recorded there count as done:
+committed ones stay as they are, and only the runs recorded there count as done. Give a fresh
+``--runs-dir`` too: a finished run found there is recorded as it is, not trained again.
 
     export TORCHRL_CDC_RESULTS=~/cdc_results
-    python benchmarks/compare.py --algorithms cdc --scenarios formation --seeds 0
+    python benchmarks/compare.py --algorithms cdc --scenarios formation --seeds 0 \
+        --runs-dir ~/cdc_runs
     python benchmarks/report.py
 """
 
@@ -50,7 +52,14 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
-from common import RECORDS, RESULTS, parse_records, read_records
+from common import (
+    RECORDS,
+    RESULTS,
+    DamagedRecords,
+    clashing_flags,
+    parse_records,
+    read_records,
+)
 
 from torchrl_cdc.training.checkpoint import save_policy
 from torchrl_cdc.training.cli import positive_int
@@ -657,7 +666,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--runs-dir {args.runs_dir} is a file, not a folder")
     args.extra = args.extra[1:] if args.extra[:1] == ["--"] else args.extra
     owned = {*OWNED_FLAGS, *(f for v in args.algorithms for f in VARIANTS[v][1] if f[:2] == "--")}
-    clash = sorted({flag.partition("=")[0] for flag in args.extra} & owned)
+    clash = clashing_flags(args.extra, owned)
     if clash:
         parser.error(
             f"{', '.join(clash)} after -- would override what compare.py sets for each run (its "
@@ -704,7 +713,10 @@ def pending_runs(args: argparse.Namespace) -> list[tuple[str, str, int, int, int
 def main() -> None:
     args = parse_args()
     extra = args.extra
-    pending = pending_runs(args)
+    try:
+        pending = pending_runs(args)
+    except DamagedRecords as error:
+        raise SystemExit(str(error)) from None
     print(f"{len(pending)} pending runs")
     for variant, scenario, n_agents, seed, frames in pending:
         print(" ", run_name(variant, scenario, n_agents, seed, frames))
@@ -858,8 +870,10 @@ def run_pending_on_ray(
         raise SystemExit(f"--cpus-per-run must be at least 1, got {cpus_per_run}")
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    # By value, as a script's functions are: workers need not find these files to import them
+    # (a task reads the records through common's parser).
+    ray.cloudpickle.register_pickle_by_value(sys.modules["common"])
     if __name__ in sys.modules and __name__ != "__main__":
-        # By value, as a script's functions are: workers need not find this file to import it.
         ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     task = ray.remote(train_claimed).options(
         num_cpus=cpus_per_run, max_retries=max_retries, retry_exceptions=[TrainerKilled]

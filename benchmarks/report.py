@@ -28,7 +28,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from common import RECORDS, RESULTS, read_records
+from common import RECORDS, RESULTS, DamagedRecords, read_records
 
 from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
 from torchrl_cdc.training.checkpoint import save_text
@@ -625,7 +625,10 @@ def main(argv: list[str] | None = None) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)  # a TORCHRL_CDC_RESULTS folder not made yet
     for page, introduction in PAGES.items():
         check_replaceable(RESULTS / page, introduction)
-    records = load_records()
+    try:
+        records = load_records()
+    except DamagedRecords as error:
+        raise SystemExit(str(error)) from None
     pages: dict[str, dict[tuple[str, int], dict[str, list[dict]]]] = {
         page: defaultdict(lambda: defaultdict(list))
         for page in (RESULTS_PAGE, OTHER_CONFIGURATIONS, OTHER_BUDGETS)

@@ -25,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import compare  # noqa: E402
-from common import COMMITTED_RESULTS, RESULTS, read_records, write_result  # noqa: E402
+from common import COMMITTED_RESULTS, RESULTS, parse_records, write_result  # noqa: E402
 from plateau_escape import escape_frame  # noqa: E402
 
 from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
@@ -195,7 +195,8 @@ def screen_records() -> list[tuple[dict, Path]]:
     """Every usable record with its run's committed curves: current, then archived ones."""
     pairs = [(record, RESULTS / "runs" / record["run"]) for record in compare.load_records()]
     for variant, (folder, archived_variant) in ARCHIVED.items():
-        for record in read_records(folder.with_suffix(".jsonl")):
+        archive = folder.with_suffix(".jsonl")
+        for record in parse_records(archive.read_text(), archive):
             if record["variant"] == archived_variant:
                 pairs.append(({**record, "variant": variant}, folder / record["run"]))
     return pairs

@@ -28,7 +28,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, write_page, write_result  # noqa: E402
+from common import RESULTS, clashing_flags, write_page, write_result  # noqa: E402
 
 from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
 
@@ -89,7 +89,7 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
     if args.scenario not in SCENARIOS:
         parser.error(f"--scenario must be one of {', '.join(SCENARIOS)}, got {args.scenario!r}")
     owned = {*OWNED_FLAGS, *map(_flag, search_space())}
-    clash = sorted({flag.partition("=")[0] for flag in args.extra} & owned)
+    clash = clashing_flags(args.extra, owned)
     if clash:
         parser.error(f"{', '.join(clash)} after -- is set by sweep.py for every trial")
     for path in (args.storage, args.output_dir):

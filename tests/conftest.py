@@ -7,6 +7,10 @@ import os
 import pytest
 import torch
 
+# The tests read this repository's committed results; a results folder of one's own exported
+# for the benchmark scripts (TORCHRL_CDC_RESULTS) would swap them for it.
+os.environ.pop("TORCHRL_CDC_RESULTS", None)
+
 # `make test` spreads the tests over one pytest-xdist worker per core. Two torch threads per
 # process on shared cores slow everything many times over, so each worker, and every training
 # process a test starts (they inherit the environment), runs one thread.

@@ -480,6 +480,10 @@ def test_flags_after_the_dashes_may_not_override_what_names_and_records_a_run(ca
             compare.parse_args([*grid, "--", *flags])
         assert f"{named} after -- would override" in capsys.readouterr().err
     assert compare.parse_args([*grid, "--", "--lr-actor", "3e-4"]).extra == ["--lr-actor", "3e-4"]
+    # A boolean variant flag turned back off (cdc-directed is --directed-messages).
+    with pytest.raises(SystemExit):
+        compare.parse_args([*grid[:1], "cdc-directed", *grid[2:], "--", "--no-directed-messages"])
+    assert "--no-directed-messages after -- would override" in capsys.readouterr().err
 
 
 def test_a_runs_folder_linked_into_the_checkout_is_recorded_relative(tmp_path, monkeypatch):
@@ -571,8 +575,9 @@ def test_a_damaged_records_file_is_named_with_its_line(tmp_path):
         ('{"variant": "cdc"}', "line 3 is not a run's record"),
     ):
         compare.RECORDS.write_text(f"{good}\n\n{damaged}\n")
-        with pytest.raises(SystemExit, match=f"runs.jsonl {message}"):
+        # A ValueError: inside a grid's worker it is that run's failure, not the driver's exit.
+        with pytest.raises(compare.DamagedRecords, match=f"runs.jsonl {message}"):
             compare.load_records()
-        with pytest.raises(SystemExit, match=f"runs.jsonl {message}"):
+        with pytest.raises(compare.DamagedRecords, match=f"runs.jsonl {message}"):
             compare.append_record({"run": "cdc_formation_N4_s1"})
         assert compare.RECORDS.read_text() == f"{good}\n\n{damaged}\n"  # nothing appended

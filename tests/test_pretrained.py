@@ -92,7 +92,7 @@ def test_shipped_policies_still_solve_their_task(name):
     assert result["metrics"][metric]["mean"] >= trained["metrics"][metric]["mean"] - 0.15
 
 
-@pytest.mark.parametrize("weights", ["another task's policy", "another algorithm's policy"])
+@pytest.mark.parametrize("weights", ["another task's policy", "other networks' weights"])
 def test_a_checkpoint_that_does_not_fit_its_runs_configuration_is_named(tmp_path, weights):
     import shutil
 

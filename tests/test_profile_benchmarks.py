@@ -60,7 +60,7 @@ def test_profile_update_refuses_flags_it_would_ignore(monkeypatch, capsys):
 @pytest.mark.parametrize(
     "script, flags, message",
     [
-        ("heat_kernel.py", ["--output", "{folder}"], "argument --output: must name a .json file"),
+        ("heat_kernel.py", ["--output", "{folder}/folder.json"], "folder.json is a folder"),
         ("heat_kernel.py", ["--reference-batch", "0"], "argument --reference-batch: must be at"),
         ("train_throughput.py", ["--repeats", "0"], "argument --repeats: must be at least 1"),
         ("env_throughput.py", ["--output", "{folder}/x.txt"], "must name a .json file"),
@@ -81,10 +81,11 @@ def test_timing_scripts_refuse_an_unusable_output_or_count_before_any_work(
     from pathlib import Path
 
     (tmp_path / "file.json").write_text("")
+    (tmp_path / "folder.json").mkdir()
     root = Path(__file__).resolve().parents[1]
     command = [sys.executable, f"benchmarks/{script}"]
     command += [flag.format(folder=tmp_path) for flag in flags]
     env = {**os.environ, "TORCHRL_CDC_RESULTS": str(tmp_path / "results")}
     done = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and message in done.stderr, done.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.json"]  # nothing written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.json", "folder.json"]

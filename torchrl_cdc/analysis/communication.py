@@ -97,7 +97,10 @@ def analyse_communication(
         max_steps=max_steps,
     )
     source = _source(run_dir, loaded, seed)
-    _check_same_analysis(out_dir / "graph.json", {**source, "n_agents": rollout.n_agents})
+    own_folder = out_dir.resolve() == (run_dir / "analysis").resolve()
+    _check_same_analysis(
+        out_dir / "graph.json", {**source, "n_agents": rollout.n_agents}, own_folder
+    )
     # Only once the run has loaded, so that a mistyped run folder is not created.
     out_dir.mkdir(parents=True, exist_ok=True)
     written: dict[str, Any] = {}
@@ -113,16 +116,19 @@ def analyse_communication(
     return {"written": written, "degree_centrality": degrees}
 
 
-# What makes two analyses the same one, redrawn (episodes and seed may change).
-_ANALYSIS_IDENTITY = ("algorithm", "checkpoint", "checkpoint_frames", "n_agents")
+# What makes two analyses of a run the same one, redrawn: its checkpoint may have moved on (a
+# resumed or extended run), the episodes and seed may change.
+_ANALYSIS_IDENTITY = ("algorithm", "checkpoint", "n_agents")
 
 
-def _check_same_analysis(graph_json: Path, new: dict[str, Any]) -> None:
-    """Refuse to draw over the analysis of another run, checkpoint or team size."""
+def _check_same_analysis(graph_json: Path, new: dict[str, Any], own_folder: bool) -> None:
+    """Refuse to draw over the analysis of another run, checkpoint or team size. The run's own
+    ``analysis`` folder is its own whatever it records (an extended run's copy names the run
+    it was copied from); another folder must name the same run folder."""
     if not graph_json.is_file():
         return
     old = json.loads(graph_json.read_text())
-    same_run = Path(old.get("run", "")).name == Path(new["run"]).name
+    same_run = own_folder or Path(old.get("run", "")).resolve() == Path(new["run"]).resolve()
     if not same_run or any(old.get(key) != new[key] for key in _ANALYSIS_IDENTITY):
         raise ValueError(
             f"{graph_json.parent} holds the analysis of {old.get('run')} "
