@@ -104,6 +104,12 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
             f"{experiment} holds a search already: continue it with --resume, or choose "
             "another --storage"
         )
+    if not args.resume and output_stem(args).with_suffix(".json").exists():
+        # Another search's summary: a resumed search rewrites its own.
+        parser.error(
+            f"{output_stem(args).with_suffix('.json')} holds another search's result: choose "
+            "another --output-dir, or move it"
+        )
     started_with = flags_file(args)
     if args.resume and started_with.is_file():
         saved = json.loads(started_with.read_text())
@@ -122,6 +128,10 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
 
 def experiment_name(args: argparse.Namespace) -> str:
     return f"cdc_{args.scenario}_N{args.n_agents}"
+
+
+def output_stem(args: argparse.Namespace) -> Path:
+    return args.output_dir.resolve() / f"sweep_{args.scenario}_N{args.n_agents}"
 
 
 def flags_file(args: argparse.Namespace) -> Path:
@@ -265,8 +275,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         flags_file(args).parent.mkdir(parents=True, exist_ok=True)
         save_text(flags_file(args), json.dumps(base_flags(args)) + "\n")
     summary = summarise(run_search(args), args)
-    stem = f"sweep_{args.scenario}_N{args.n_agents}"
-    result = write_result(args.output_dir.resolve() / f"{stem}.json", summary)
+    result = write_result(output_stem(args).with_suffix(".json"), summary)
     write_page(result, markdown(summary, args))
     print(summary["best_command"])
     return summary

@@ -197,8 +197,12 @@ def test_a_sweep_keeps_its_search_and_resumes_only_with_the_flags_it_started_wit
     flags = json.loads((storage / "cdc_formation_N4.flags.json").read_text())
     assert flags[flags.index("--frames") + 1] == "900"
     (storage / "cdc_formation_N4").mkdir()  # what Ray's Tuner made of it
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "sweep_formation_N4.json").write_text("{}")  # and what it wrote
+    elsewhere = ["--storage", str(tmp_path / "other"), *argv[2:]]
     for again, message in (
         (argv, "holds a search already: continue it with --resume"),
+        (elsewhere, "sweep_formation_N4.json holds another search's result"),
         ([*argv[:-1], "800", "--resume"], "--resume: cdc_formation_N4 was started with"),
         ([*argv, "--resume", "--", "--num-envs", "50"], "was started with"),
     ):
