@@ -594,6 +594,16 @@ def test_python_api_takes_the_recipes_schedule_like_the_command_line(
     assert saved["train"]["steps_per_batch"] == expected
 
 
+def test_training_flags_are_not_abbreviated(capsys):
+    """compare.py and sweep.py refuse the flags they set when passed on after --; an
+    abbreviation (--see for --seed) would slip past them."""
+    parser = cli.build_parser(["cdc"], "test")
+    assert parser.parse_args(["--seed", "3"]).seed == 3
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--see", "3"])
+    assert "unrecognized arguments: --see 3" in capsys.readouterr().err
+
+
 def test_steps_per_batch_must_be_positive_when_given():
     from torchrl_cdc.training import TrainConfig
 

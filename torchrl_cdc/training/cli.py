@@ -168,7 +168,9 @@ def _scenario_kwarg(text: str) -> tuple[str, Any]:
 
 
 def build_parser(algorithms: list[str], description: str) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=description)
+    # No abbreviated flags: a run's saved command and the grid scripts' checks of the flags
+    # they pass on (compare.py and sweep.py refuse those they set themselves) read full names.
+    parser = argparse.ArgumentParser(description=description, allow_abbrev=False)
     if len(algorithms) > 1:
         # Required for a new run; a resumed run reads its algorithm from DIR/config.json.
         parser.add_argument("--algorithm", choices=algorithms)
