@@ -36,7 +36,7 @@ from torchrl_cdc.analysis.plots import (
 )
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 from torchrl_cdc.envs.base import check_positive_int
-from torchrl_cdc.training.run_loader import LoadedRun
+from torchrl_cdc.training.run_loader import LoadedRun, load_run_configs
 
 __all__ = ["analyse_communication"]
 
@@ -88,6 +88,12 @@ def analyse_communication(
             f"{out_dir} holds files but no earlier analysis (graph.json): "
             "pick an empty or new folder"
         )
+    # Before the rollout, so that a refusal costs nothing.
+    algorithm, train_config, _, _ = load_run_configs(run_dir)
+    identity = {"algorithm": algorithm, "checkpoint": checkpoint}
+    identity["n_agents"] = n_agents or train_config.n_agents
+    own_folder = out_dir.resolve() == (run_dir / "analysis").resolve()
+    _check_same_analysis(out_dir / "graph.json", run_dir, identity, own_folder)
     rollout, loaded = rollout_run(
         run_dir,
         episodes=episodes,
@@ -97,10 +103,6 @@ def analyse_communication(
         max_steps=max_steps,
     )
     source = _source(run_dir, loaded, seed)
-    own_folder = out_dir.resolve() == (run_dir / "analysis").resolve()
-    _check_same_analysis(
-        out_dir / "graph.json", {**source, "n_agents": rollout.n_agents}, own_folder
-    )
     # Only once the run has loaded, so that a mistyped run folder is not created.
     out_dir.mkdir(parents=True, exist_ok=True)
     written: dict[str, Any] = {}
@@ -121,21 +123,23 @@ def analyse_communication(
 _ANALYSIS_IDENTITY = ("algorithm", "checkpoint", "n_agents")
 
 
-def _check_same_analysis(graph_json: Path, new: dict[str, Any], own_folder: bool) -> None:
+def _check_same_analysis(
+    graph_json: Path, run_dir: Path, identity: dict[str, Any], own_folder: bool
+) -> None:
     """Refuse to draw over the analysis of another run, checkpoint or team size. The run's own
     ``analysis`` folder is its own whatever it records (an extended run's copy names the run
     it was copied from); another folder must name the same run folder."""
     if not graph_json.is_file():
         return
     old = json.loads(graph_json.read_text())
-    same_run = own_folder or Path(old.get("run", "")).resolve() == Path(new["run"]).resolve()
-    if not same_run or any(old.get(key) != new[key] for key in _ANALYSIS_IDENTITY):
+    same_run = own_folder or Path(old.get("run", "")).resolve() == run_dir.resolve()
+    if not same_run or any(old.get(key) != identity[key] for key in _ANALYSIS_IDENTITY):
         raise ValueError(
             f"{graph_json.parent} holds the analysis of {old.get('run')} "
-            f"({old.get('checkpoint')} at {old.get('checkpoint_frames')} frames, "
-            f"{old.get('n_agents')} agents), not of {new['run']} ({new['checkpoint']} at "
-            f"{new['checkpoint_frames']} frames, {new['n_agents']} agents): pick another "
-            "output folder, or remove that one to redraw it"
+            f"({old.get('algorithm')}, {old.get('checkpoint')}, {old.get('n_agents')} agents), "
+            f"not of {run_dir} ({identity['algorithm']}, {identity['checkpoint']}, "
+            f"{identity['n_agents']} agents): pick another output folder, or remove that one "
+            "to redraw it"
         )
 
 
