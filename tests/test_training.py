@@ -200,11 +200,6 @@ def test_resume_with_more_frames_extends_a_finished_run(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(["cdc"], "test", ["--resume", str(out), "--frames", "1000"])
     assert "already trained" in capsys.readouterr().err
-    result = (out / "eval.json").read_bytes()
-    with pytest.raises(SystemExit):  # its own budget: evaluated again, eval.json was rewritten
-        cli.main(["cdc"], "test", ["--resume", str(out)])
-    assert "has finished its 3,000 frames" in capsys.readouterr().err
-    assert (out / "eval.json").read_bytes() == result
 
     report = cli.main(["cdc"], "test", ["--resume", str(out), "--frames", "4500"])
     assert report["frames"] == 4_500

@@ -203,14 +203,6 @@ class Trainer:
                 )
             return False
         if (self.checkpoint_dir / "last.pt").is_file():
-            budget = json.loads((self.out_dir / "config.json").read_text())["train"]["frames"]
-            if (self.out_dir / "eval.json").is_file() and self.config.frames == budget:
-                # Evaluating it again would rewrite its recorded result, on today's code.
-                raise FileExistsError(
-                    f"--resume: {self.out_dir} has finished its {budget:,} frames (eval.json), "
-                    "so there is nothing to train: give --frames above that to extend it, or "
-                    "evaluate it with examples/evaluate.py"
-                )
             return True
         if not (self.out_dir / "config.json").is_file():
             raise FileNotFoundError(f"--resume: {self.out_dir} holds no run")
