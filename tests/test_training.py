@@ -190,6 +190,26 @@ def test_baseline_resume_reads_its_algorithm_from_the_run(tmp_path, capsys):
     assert report["algorithm"] == "maddpg" and (out / "eval.json").is_file()
 
 
+def test_resume_of_a_finished_run_to_its_budget_returns_its_recorded_result(
+    tmp_path, capsys, monkeypatch
+):
+    from torchrl_cdc.training import trainer
+
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out))
+    recorded = {name: (out / name).read_bytes() for name in ("eval.json", "config.json")}
+    capsys.readouterr()
+    # On other code: a second evaluation there would have replaced the recorded one.
+    new_code = {**json.loads(recorded["config.json"])["code_version"], "commit": "a-later-one"}
+    monkeypatch.setattr(trainer, "code_version", lambda root=None: dict(new_code))
+    monkeypatch.setattr(trainer, "evaluate", lambda *args: pytest.fail("evaluated again"))
+    report = cli.main(["cdc"], "test", ["--resume", str(out)])
+    assert report == json.loads(recorded["eval.json"])
+    assert "not recomputed" in capsys.readouterr().err
+    for name, content in recorded.items():
+        assert (out / name).read_bytes() == content, name
+
+
 def test_resume_with_more_frames_extends_a_finished_run(tmp_path, capsys):
     out = tmp_path / "run"
     cli.main(["cdc"], "test", tiny(out))

@@ -278,7 +278,24 @@ class Trainer:
         remaining = self.config.frames - self.frames_done
         if remaining > 0:
             self._collect_and_learn(remaining)
+        elif self._finished():
+            # Evaluating it again would rewrite its recorded result, on whatever code runs now.
+            print(
+                f"{self.out_dir} has finished its {self.config.frames:,} frames: its recorded "
+                "final evaluation (eval.json) follows, not recomputed; --frames above that "
+                "extends the run, examples/evaluate.py evaluates it again",
+                file=sys.stderr,
+            )
+            return json.loads((self.out_dir / "eval.json").read_text())
         return self._finish()
+
+    def _finished(self) -> bool:
+        """Whether this resumed run has trained its budget and recorded its final evaluation."""
+        return (
+            self.resume
+            and self.frames_done >= self.config.frames
+            and (self.out_dir / "eval.json").is_file()
+        )
 
     def _collect_and_learn(self, remaining: int) -> None:
         collector = self._make_collector(remaining)
@@ -508,6 +525,8 @@ class Trainer:
                 f"--frames {self.config.frames:,} is below the {self.frames_done:,} frames "
                 f"{self.out_dir} has already trained"
             )
+        if self._finished():
+            return  # nothing will train, on any code or device
         changed = False
         for name, history in (("frames", "budget_changes"), ("device", "device_changes")):
             old, new = saved["train"][name], getattr(self.config, name)
