@@ -157,6 +157,18 @@ def test_graph_builder_rejects_wrong_observation_size():
         builder(TensorDict({("agents", "observation"): torch.zeros(2, 3, OBS_DIM + 1)}, [2]))
 
 
+def test_an_actor_first_called_under_inference_mode_still_trains():
+    from torchrl_cdc.modules.pairs import unordered_pairs
+
+    unordered_pairs.cache_clear()  # so that the pairs are first built under inference mode
+    actor = CDCActor(OBS_DIM, continuous_spec(5))
+    td = observations((4,), 5)
+    with torch.inference_mode():
+        actor(td.clone())
+    actor(td.clone())["agents", "action"].sum().backward()
+    assert all(p.grad is not None for p in actor.parameters() if p.requires_grad)
+
+
 @pytest.mark.parametrize("spec_fn", [continuous_spec, discrete_spec])
 @pytest.mark.parametrize("n_agents", [1, 3, 4, 10])
 def test_actor_shapes_for_any_team_size(spec_fn, n_agents):

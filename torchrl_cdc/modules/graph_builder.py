@@ -33,6 +33,7 @@ from torch import nn
 from torchrl.modules import MLP
 
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.modules.pairs import unordered_pairs
 from torchrl_cdc.modules.precision import in_float32
 
 
@@ -85,26 +86,6 @@ class PairwiseGraph(nn.Module):
             num_cells=list(strength_hidden_sizes),
             activation_class=activation,
         )
-        self._index_cache: dict[tuple[int, torch.device], tuple[torch.Tensor, ...]] = {}
-
-    def _pair_indices(self, n_agents: int, device: torch.device) -> tuple[torch.Tensor, ...]:
-        key = (n_agents, device)
-        if key not in self._index_cache:
-            rows, cols = torch.triu_indices(n_agents, n_agents, device=device)
-            position = torch.empty(n_agents, n_agents, dtype=torch.long, device=device)
-            position[rows, cols] = torch.arange(rows.numel(), device=device)
-            position[cols, rows] = torch.arange(rows.numel(), device=device)
-            off_diagonal = (rows != cols).nonzero().squeeze(-1)
-            self._index_cache[key] = (rows, cols, position, off_diagonal)
-        return self._index_cache[key]
-
-    @staticmethod
-    def _strength_source(
-        rows: torch.Tensor, cols: torch.Tensor, off_diagonal: torch.Tensor
-    ) -> torch.Tensor:
-        source = torch.full_like(rows, off_diagonal.numel())
-        source[off_diagonal] = torch.arange(off_diagonal.numel(), device=rows.device)
-        return source
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if observation.shape[-1] != self.observation_dim:
@@ -115,7 +96,7 @@ class PairwiseGraph(nn.Module):
         if self.directed:
             return self._directed(observation)
         n_agents = observation.shape[-2]
-        rows, cols, position, off_diagonal = self._pair_indices(n_agents, observation.device)
+        rows, cols, position = unordered_pairs(n_agents, observation.device)
         as_receiver = self.receiver_layer(observation)
         as_sender = self.sender_layer(observation)
         # index_select, not advanced indexing: its backward (index_add) is several times faster.
@@ -130,14 +111,13 @@ class PairwiseGraph(nn.Module):
         if self.self_loops:
             pair_strength = torch.sigmoid(in_float32(self.strength_net, pair_messages)).squeeze(-1)
         else:
+            # The diagonal pairs come first; their strength is 0.
             off_strength = torch.sigmoid(
-                in_float32(self.strength_net, pair_messages.index_select(-2, off_diagonal))
+                in_float32(self.strength_net, pair_messages[..., n_agents:, :])
             ).squeeze(-1)
-            # A zero column appended at the end stands for every diagonal pair.
-            padded = torch.cat(
-                [off_strength, off_strength.new_zeros(*off_strength.shape[:-1], 1)], -1
+            pair_strength = torch.cat(
+                [off_strength.new_zeros(*off_strength.shape[:-1], n_agents), off_strength], -1
             )
-            pair_strength = padded.index_select(-1, self._strength_source(rows, cols, off_diagonal))
         strength = pair_strength.index_select(-1, flat_position).unflatten(-1, (n_agents, n_agents))
         return messages, strength
 

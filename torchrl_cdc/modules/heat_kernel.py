@@ -61,6 +61,8 @@ from collections.abc import Iterator
 import torch
 from torch import Tensor
 
+from torchrl_cdc.modules.pairs import unordered_pairs
+
 __all__ = [
     "DEFAULT_DELTA",
     "DEFAULT_TIME_STEP",
@@ -201,19 +203,6 @@ def _components(s: Tensor) -> Tensor:
     return reach > 0
 
 
-def _pair_indices(n: int, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
-    """Pairs u <= v, the N diagonal ones first, and for every (u, v) the id of its pair."""
-    diagonal = torch.arange(n, device=device)
-    upper = torch.triu_indices(n, n, offset=1, device=device)
-    rows = torch.cat([diagonal, upper[0]])
-    cols = torch.cat([diagonal, upper[1]])
-    pair_id = torch.empty(n, n, dtype=torch.long, device=device)
-    ids = torch.arange(rows.numel(), device=device)
-    pair_id[rows, cols] = ids
-    pair_id[cols, rows] = ids
-    return rows, cols, pair_id
-
-
 def _heat_at(evals: Tensor, evecs: Tensor, times: Tensor) -> Tensor:
     """``[expm(-T_uv L)]_uv`` for per-entry times ``T`` (..., N, N), from ``eigh(L)``."""
     phi = torch.exp(-times.unsqueeze(-1) * evals.unsqueeze(-2).unsqueeze(-2))
@@ -336,7 +325,7 @@ def _stable_search(
     """
     batch_shape = evals.shape[:-1]
     n = evals.shape[-1]
-    rows, cols, pair_id = _pair_indices(n, evals.device)
+    rows, cols, pair_id = unordered_pairs(n, evals.device)
     evals = evals.reshape(-1, n)
     evecs = evecs.reshape(-1, n, n)
     resolved = resolved.reshape(-1, n, n)[:, rows, cols]
