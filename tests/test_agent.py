@@ -236,6 +236,31 @@ def test_policy_head_rejects_categorical_spec():
         PolicyHead(8, Categorical(5, shape=(3,)))
 
 
+def test_policy_head_refuses_agents_with_different_bounds():
+    low = torch.tensor([[-1.0, -1.0], [-2.0, -2.0], [0.0, 0.0]])
+    with pytest.raises(ValueError, match="different bounds"):
+        PolicyHead(4, Bounded(low, -low + 1, shape=(3, 2)))
+    PolicyHead(4, Bounded(-2.0, 2.0, shape=(3, 2)))  # the same bounds for everyone
+
+
+@pytest.mark.parametrize(
+    "critic", [RecurrentQNetwork(OBS_DIM, 2), MLPCentralCritic(OBS_DIM, 2, 3).module]
+)
+@pytest.mark.parametrize(
+    "observation_dim, action_shape, match",
+    [
+        (OBS_DIM - 1, (3, 3), "built for observations"),  # the same total, split otherwise
+        (OBS_DIM + 1, (3, 2), "built for observations"),
+        (OBS_DIM, (3,), "built for observations"),  # categorical indices
+        (OBS_DIM, (2, 2), "differ"),
+    ],
+)
+def test_critics_refuse_inputs_of_other_sizes(critic, observation_dim, action_shape, match):
+    observation = torch.zeros(4, 3, observation_dim)
+    with pytest.raises(ValueError, match=match):
+        critic(observation, torch.zeros(4, *action_shape))
+
+
 def test_same_seed_same_outputs():
     outputs = []
     for _ in range(2):

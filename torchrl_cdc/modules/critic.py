@@ -29,6 +29,24 @@ from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules.precision import in_float32
 
 
+def check_pairs(
+    observation: torch.Tensor, action: torch.Tensor, observation_dim: int, action_dim: int
+) -> None:
+    """Refuse inputs of other sizes than the critic was built for: a swapped split of the same
+    total would otherwise run and mean something else."""
+    if observation.shape[-1] != observation_dim or action.shape[-1] != action_dim:
+        raise ValueError(
+            f"the critic was built for observations of {observation_dim} and actions of "
+            f"{action_dim} per agent, got shapes {tuple(observation.shape)} and "
+            f"{tuple(action.shape)} (discrete actions go in one-hot, not as categorical indices)"
+        )
+    if observation.shape[:-1] != action.shape[:-1]:
+        raise ValueError(
+            f"observations {tuple(observation.shape)} and actions {tuple(action.shape)} differ "
+            "in their batch or agent dimensions"
+        )
+
+
 class RecurrentQNetwork(nn.Module):
     """``Q(o_1..o_N, a_1..a_N) = phi_Q(z_N)`` with an LSTM over the agent sequence."""
 
@@ -42,6 +60,7 @@ class RecurrentQNetwork(nn.Module):
         input_encoder: bool = True,
     ) -> None:
         super().__init__()
+        self.observation_dim, self.action_dim = observation_dim, action_dim
         pair_dim = observation_dim + action_dim
         self.encoder = (
             nn.Sequential(nn.Linear(pair_dim, hidden_size), nn.ReLU())
@@ -57,6 +76,7 @@ class RecurrentQNetwork(nn.Module):
         self.shuffle_agents = shuffle_agents
 
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        check_pairs(observation, action, self.observation_dim, self.action_dim)
         pairs = torch.cat([observation, action.to(observation.dtype)], dim=-1)
         batch_shape, n_agents = pairs.shape[:-2], pairs.shape[-2]
         sequence = self.encoder(pairs.reshape(-1, n_agents, pairs.shape[-1]))
@@ -79,6 +99,7 @@ class MLPQNetwork(nn.Module):
     ) -> None:
         super().__init__()
         self.n_agents = n_agents
+        self.observation_dim, self.action_dim = observation_dim, action_dim
         self.net = MLP(
             in_features=n_agents * (observation_dim + action_dim),
             out_features=1,
@@ -90,6 +111,7 @@ class MLPQNetwork(nn.Module):
             raise ValueError(
                 f"MLPQNetwork was built for {self.n_agents} agents, got {observation.shape[-2]}"
             )
+        check_pairs(observation, action, self.observation_dim, self.action_dim)
         pairs = torch.cat([observation, action.to(observation.dtype)], dim=-1)
         value = self.net(pairs.flatten(-2, -1)).unsqueeze(-2)
         return value.expand(*pairs.shape[:-2], self.n_agents, 1)

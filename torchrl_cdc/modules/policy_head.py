@@ -96,11 +96,18 @@ _GREEDY = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.
 
 
 def per_agent_bounds(action_spec: Bounded) -> tuple[torch.Tensor, torch.Tensor]:
-    """One agent's ``(low, high)`` of a ``Bounded`` spec whose leading dims are batch/agents."""
+    """One agent's ``(low, high)`` of a ``Bounded`` spec whose leading dims are batch/agents.
+
+    The head's parameters are shared by every agent (any team size), so every agent must have
+    the same bounds; a spec where they differ is refused rather than clipped to agent 0's."""
     low, high = action_spec.space.low, action_spec.space.high
-    while low.ndim > 1:
-        low, high = low[0], high[0]
-    return low, high
+    flat_low, flat_high = low.reshape(-1, low.shape[-1]), high.reshape(-1, high.shape[-1])
+    if not (bool((flat_low == flat_low[0]).all()) and bool((flat_high == flat_high[0]).all())):
+        raise ValueError(
+            "the action spec gives the agents different bounds; one shared policy head needs "
+            f"the same per agent (low {low.tolist()}, high {high.tolist()})"
+        )
+    return flat_low[0], flat_high[0]
 
 
 class PolicyHead(TensorDictModule):
