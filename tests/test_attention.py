@@ -245,16 +245,30 @@ def test_invalid_configuration_raises() -> None:
         MessageWeighting(delta=0)
     with pytest.raises(ValueError, match="p must"):
         MessageWeighting("heat_fixed", p=-1.0)
+    with pytest.raises(ValueError, match="p must be finite"):
+        MessageWeighting("heat_fixed", p=float("inf"))
     with pytest.raises(ValueError, match="k must"):
         MessageWeighting("knn", k=0)
     with pytest.raises(ValueError, match="times"):
         MessageWeighting(times=[0.5])
     with pytest.raises(ValueError, match="times"):
         MessageWeighting(times=[0.5, float("nan")])
+    with pytest.raises(ValueError, match="times must increase"):
+        MessageWeighting(times=[3.0, 2.0, 1.0])  # every weight would be 0
     with pytest.raises(ValueError, match="in_keys"):
         HeatKernelAttention(in_keys=("c",))
     with pytest.raises(ValueError, match="out_keys"):
         HeatKernelAttention(out_keys=("m", "w"))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float16, torch.bfloat16])
+def test_a_cast_module_keeps_its_time_grid_in_float64(dtype) -> None:
+    s = graph(2)
+    reference = MessageWeighting()
+    cast = MessageWeighting().to(dtype)
+    assert cast.times.dtype == torch.float64
+    torch.testing.assert_close(cast.times, reference.times, rtol=0, atol=0)
+    torch.testing.assert_close(cast.weights(s), reference.weights(s), rtol=0, atol=0)
 
 
 def test_invalid_inputs_raise() -> None:

@@ -405,6 +405,8 @@ def test_invalid_inputs_raise() -> None:
         stable_heat_kernel(torch.rand(3, 3), times=torch.tensor([0.1]))
     with pytest.raises(ValueError, match="non-negative"):
         fixed_time_heat_kernel(torch.rand(3, 3), -1.0)
+    with pytest.raises(ValueError, match="finite"):
+        fixed_time_heat_kernel(torch.rand(3, 3), torch.tensor([1.0, float("nan")])[:, None, None])
 
 
 def test_submodule_is_reachable_by_its_dotted_name():

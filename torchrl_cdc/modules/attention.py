@@ -33,6 +33,7 @@ configurable keys. Neither knows anything of CDC's actor or loss.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -106,8 +107,8 @@ class MessageWeighting(nn.Module):
             raise ValueError(f"unknown weighting {weighting!r}; expected one of {WEIGHTINGS}")
         if not delta > 0:
             raise ValueError(f"delta must be positive, got {delta}")
-        if not p >= 0:
-            raise ValueError(f"p must be non-negative, got {p}")
+        if not (math.isfinite(p) and p >= 0):
+            raise ValueError(f"p must be finite and non-negative, got {p}")
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"k must be a positive integer, got {k!r}")
         grid = _as_times(times, torch.device("cpu"))
@@ -118,6 +119,15 @@ class MessageWeighting(nn.Module):
         self.check_values = check_values
         # A buffer follows .to(device); not persistent, so state dicts stay empty.
         self.register_buffer("times", grid.detach().clone(), persistent=False)
+
+    def _apply(self, fn, recurse=True):
+        # The stable-time search runs in float64: a cast of the module (.half(), .bfloat16(),
+        # .to(dtype)) moves the grid with it but keeps it float64, where bfloat16 would round
+        # 0.2 ... 60 onto repeated points that the ratio test then reads as stable.
+        grid = self.times
+        super()._apply(fn, recurse)
+        self.times = grid.to(self.times.device)
+        return self
 
     def extra_repr(self) -> str:
         extra = {"heat": f"delta={self.delta}", "heat_fixed": f"p={self.p}", "knn": f"k={self.k}"}

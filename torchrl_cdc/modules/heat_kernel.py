@@ -436,6 +436,9 @@ def _as_times(times: Tensor | None, device: torch.device) -> Tensor:
         raise ValueError(f"times must be a 1-D grid of at least 2 points, got {tuple(times.shape)}")
     if not bool(torch.isfinite(times).all()) or bool((times < 0).any()):
         raise ValueError("times must be finite and non-negative")
+    if not bool((times[1:] > times[:-1]).all()):
+        # Eq. 5 takes the first stable time along an increasing grid.
+        raise ValueError(f"times must increase, got {times.tolist()}")
     return times
 
 
@@ -523,8 +526,8 @@ def fixed_time_heat_kernel(
     check_strength(strength, mask)
     s = _prepare_strength(strength, mask)
     p_tensor = torch.as_tensor(p, dtype=torch.float64, device=strength.device).detach()
-    if bool((p_tensor < 0).any()):
-        raise ValueError("p must be non-negative")
+    if not bool(torch.isfinite(p_tensor).all()) or bool((p_tensor < 0).any()):
+        raise ValueError("p must be finite and non-negative")
     p_matrix = torch.broadcast_to(p_tensor, s.shape).contiguous()
     evals, evecs, same = _decomposition(s)
     with torch.no_grad():
