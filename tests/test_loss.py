@@ -212,9 +212,9 @@ def test_action_penalty_adds_mean_squared_preactivation(discrete):
     critic = RecurrentCentralCritic(OBS_DIM, spec.shape[-1])
     plain = CDCLoss(actor, critic)
     penalised = CDCLoss(actor, critic, action_penalty=0.5)
+    # The actor names its raw output (a discrete head's logits); no set_keys needed.
     preactivation_key = ("agents", "logits") if discrete else ("agents", "action_preactivation")
-    for loss in (plain, penalised):
-        loss.set_keys(action_preactivation=preactivation_key)
+    assert plain.tensor_keys.action_preactivation == preactivation_key
     batch = make_batch(discrete)
     torch.manual_seed(1)  # the same Gumbel noise for both losses
     plain_out = plain(batch.clone())
@@ -230,6 +230,32 @@ def test_action_penalty_adds_mean_squared_preactivation(discrete):
         p.grad is not None and p.grad.abs().sum() > 0
         for p in penalised.actor_network_params.flatten_keys().values()
     )
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_the_loss_called_with_keyword_tensors_returns_its_out_keys(discrete):
+    torch.manual_seed(0)
+    loss = make_loss(discrete)
+    batch = make_batch(discrete)
+    kwargs = {"_".join(key): batch.get(key) for key in loss.in_keys if key in batch.keys(True)}
+    outputs = loss(**kwargs)
+    assert len(outputs) == len(loss.out_keys) and "action_preactivation_sq" in loss.out_keys
+
+
+def test_priority_weights_weigh_both_losses():
+    torch.manual_seed(0)
+    loss = make_loss()
+    batch = make_batch()
+    weighted = batch.clone()
+    # TorchRL's weighted mean: all the weight on one transition is that transition's loss.
+    weighted["priority_weight"] = torch.zeros(BATCH).index_fill(0, torch.tensor([3]), 1.0)
+    out, alone = loss(weighted), loss(batch[3:4].clone())
+    for name in ("loss_value", "loss_actor"):
+        torch.testing.assert_close(out[name], alone[name])
+        assert not torch.allclose(out[name], loss(batch.clone())[name])
+    assert "priority_weight" in loss.in_keys
+    loss.use_prioritized_weights = False
+    torch.testing.assert_close(loss(weighted)["loss_value"], loss(batch)["loss_value"])
 
 
 def test_action_penalty_needs_the_preactivation_and_a_non_negative_weight():

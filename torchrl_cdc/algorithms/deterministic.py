@@ -69,10 +69,7 @@ def make_ddpg_loss(
     config: DeterministicActorCriticConfig,
 ) -> CDCLoss:
     """The DDPG loss of the recipes: group keys, target actor and critic, the actor penalty."""
-    loss = CDCLoss(actor, critic, action_penalty=config.action_penalty)
-    if getattr(actor, "is_discrete", False):
-        loss.set_keys(action_preactivation=AGENTS.logits)
-    return loss
+    return CDCLoss(actor, critic, action_penalty=config.action_penalty)
 
 
 _NOISE_FIELDS = ("exploration", "sigma_init", "sigma_end", "sigma_anneal_frames")

@@ -95,4 +95,5 @@ class CDCActor(TensorDictSequential):
         )
         super().__init__(graph, attention, head)
         self.is_discrete = head.is_discrete
+        self.preactivation_key = head.preactivation_key
         self.weighting = weighting

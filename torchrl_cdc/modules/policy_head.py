@@ -163,6 +163,8 @@ class PolicyHead(TensorDictModule):
             module = _Concatenated(module)
         super().__init__(module, in_keys=[in_key, *extra_in_keys], out_keys=out_keys)
         self.is_discrete = is_discrete
+        # What a penalty on the head's raw output reads (CDCLoss's ``action_penalty``).
+        self.preactivation_key = logits_key if is_discrete else preactivation_key
 
 
 class _Concatenated(nn.Module):

@@ -42,6 +42,8 @@ class CDCLoss(DDPGLoss):
         loss_function: ``"l2"`` (paper), ``"smooth_l1"`` or ``"l1"``.
         action_penalty: weight of ``mean(x^2)`` over the actor's pre-activations ``x`` in the
             actor loss (0 disables it).
+        use_prioritized_weights: ``"auto"`` (as in TorchRL) weighs both losses by the batch's
+            ``priority_weight`` where a prioritised sampler wrote one; ``False`` ignores it.
 
     Use ``loss.make_value_estimator(ValueEstimators.TD0, gamma=0.95)`` (the default estimator is
     TD(0)) and ``SoftUpdate(loss, tau=0.01)`` for the target networks.
@@ -60,8 +62,10 @@ class CDCLoss(DDPGLoss):
                 ``("agents", "terminated")``.
             priority: where the TD error is written for prioritised replay.
                 Defaults to ``"td_error"``.
-            action_preactivation: the actor's pre-activation penalised by ``action_penalty``
-                (logits for discrete heads). Defaults to ``("agents", "action_preactivation")``.
+            action_preactivation: the actor's pre-activation penalised by ``action_penalty``.
+                Defaults to the actor's ``preactivation_key`` where it has one (CDCActor and
+                PolicyHead: the logits of a discrete head), else
+                ``("agents", "action_preactivation")``.
         """
 
         state_action_value: NestedKey = AGENTS.state_action_value
@@ -73,14 +77,12 @@ class CDCLoss(DDPGLoss):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
-    out_keys = [
-        "loss_actor",
-        "loss_value",
-        "q_mean",
-        "action_preactivation_sq",
-        "target_value_mean",
-        "td_error",
-    ]
+    @property
+    def out_keys(self) -> list[str]:
+        keys = ["loss_actor", "loss_value", "q_mean", "target_value_mean", "td_error"]
+        if self.tensor_keys.action_preactivation in self.actor_network.out_keys:
+            keys.insert(3, "action_preactivation_sq")
+        return keys
 
     def __init__(
         self,
@@ -92,6 +94,7 @@ class CDCLoss(DDPGLoss):
         loss_function: str = "l2",
         reduction: str | None = None,
         action_penalty: float = 0.0,
+        use_prioritized_weights: str | bool = "auto",
     ) -> None:
         if action_penalty < 0:
             raise ValueError(f"action_penalty must be >= 0, got {action_penalty}")
@@ -103,8 +106,13 @@ class CDCLoss(DDPGLoss):
             delay_value=delay_value,
             loss_function=loss_function,
             reduction=reduction,
-            use_prioritized_weights=False,
+            use_prioritized_weights=use_prioritized_weights,
         )
+        # An actor that names its raw output (CDCActor, PolicyHead: the logits of a discrete
+        # head) is penalised there; any other actor through set_keys(action_preactivation=...).
+        preactivation_key = getattr(actor_network, "preactivation_key", None)
+        if preactivation_key is not None:
+            self.set_keys(action_preactivation=preactivation_key)
 
     def _set_in_keys(self) -> None:
         super()._set_in_keys()
@@ -135,13 +143,15 @@ class CDCLoss(DDPGLoss):
         with critic_params.to_module(self.value_network, preserve_module_state=False):
             actor_output = self.value_network(actor_output)
         loss = -actor_output.get(self.tensor_keys.state_action_value).squeeze(-1)
-        loss = self._reduce_loss(loss, tensordict=tensordict, weights=None)
+        weights = self._maybe_get_priority_weight(tensordict)
+        loss = self._reduce_loss(loss, tensordict=tensordict, weights=weights)
         preactivation = actor_output.get(self.tensor_keys.action_preactivation, None)
         if preactivation is None:
             if self.action_penalty:
                 raise KeyError(
                     "action_penalty needs the actor to write "
-                    f"{self.tensor_keys.action_preactivation}"
+                    f"{self.tensor_keys.action_preactivation}; set_keys(action_preactivation=...) "
+                    "names where it writes its raw output"
                 )
             return loss, {}
         square = preactivation.pow(2).mean()
