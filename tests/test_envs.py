@@ -292,6 +292,18 @@ def test_pack_observations_catch_and_respawn() -> None:
     assert caught.any()
 
 
+def test_pack_respawn_falls_back_to_the_farthest_candidate() -> None:
+    # With 2 * catch_radius = 2, most draws of 16 candidates hold none far enough.
+    env = make_env("pack", 4, 512, seed=0, catch_radius=1.0)
+    env.reset()
+    scenario = scenario_of(env)
+    before = scenario.landmark_pos.clone()
+    scenario._respawn(torch.ones(512, dtype=torch.bool))
+    moved = torch.linalg.vector_norm(scenario.landmark_pos - before, dim=-1)
+    # The farthest of 16 uniform points; the last of them would move 1.04 on average.
+    assert moved.mean() > 1.6
+
+
 def test_partial_reset_keeps_other_envs() -> None:
     for name in SCENARIOS:
         env = make_env(name, 4, 3, seed=0)

@@ -19,7 +19,8 @@ implementation exists, so every other choice below is ours:
 * Respawn: on a catch the landmark jumps to a new uniform point of ``[-1, 1]^2`` at least
   ``2 * catch_radius`` from where it was, so the pack, all within ``catch_radius`` of the old
   point, cannot catch the new one without moving (rejection sampling with 16 vectorised
-  candidates; if all fail, probability below 1e-10, the last candidate is used).
+  candidates; if all fail, the farthest of them: probability below 1e-10 at the default
+  ``catch_radius``, about 0.2 at 0.75, where ``2 * catch_radius`` is most of the arena).
 * Team reward each step: ``-mean_i |agent_i - landmark|`` plus ``catch_bonus`` (default 10.0)
   on a catch step. Distances are measured before the respawn, so a catch step is not penalised
   for the jump; the observation of that step already shows the new landmark.
@@ -105,12 +106,11 @@ class PackScenario(SwarmScenario):
     def _respawn(self, where: torch.Tensor) -> None:
         batch = self.world.batch_dim
         candidates = self.uniform(None, RESPAWN_CANDIDATES, ARENA_HALF_WIDTH)  # [B, C, 2]
-        far = torch.linalg.vector_norm(candidates - self.landmark_pos.unsqueeze(1), dim=-1) >= (
-            2 * self.config["catch_radius"]
-        )
-        far[:, -1] = True  # fallback: the last candidate
-        first_far = far.int().argmax(-1)
-        new = candidates[torch.arange(batch, device=self.world.device), first_far]
+        distance = torch.linalg.vector_norm(candidates - self.landmark_pos.unsqueeze(1), dim=-1)
+        far = distance >= 2 * self.config["catch_radius"]
+        # The first far enough candidate, or failing that the farthest one.
+        chosen = torch.where(far.any(-1), far.int().argmax(-1), distance.argmax(-1))
+        new = candidates[torch.arange(batch, device=self.world.device), chosen]
         self.landmark_pos = torch.where(where.unsqueeze(-1), new, self.landmark_pos)
         self.world.landmarks[0].set_pos(self.landmark_pos, batch_index=None)
 
