@@ -29,7 +29,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.envs.make_env import episode_horizon, scenario_name
-from torchrl_cdc.envs.navigation import OCCUPIED_DISTANCE
+from torchrl_cdc.envs.navigation import landmark_coverage
 from torchrl_cdc.envs.pettingzoo import pettingzoo_info
 from torchrl_cdc.keys import AGENTS
 
@@ -138,23 +138,7 @@ def navigation_info_from_observation(
     positions = observation[..., 2:4]  # [..., N, 2]
     seen_by_first = observation[..., 0, 4 : 4 + 2 * n_agents].unflatten(-1, (n_agents, 2))
     landmarks = positions[..., :1, :] + seen_by_first  # [..., K, 2]
-    closest = (
-        torch.linalg.vector_norm(landmarks.unsqueeze(-3) - positions.unsqueeze(-2), dim=-1)
-        .min(-2)
-        .values
-    )  # [..., K]
-    separation = torch.linalg.vector_norm(positions.unsqueeze(-2) - positions.unsqueeze(-3), dim=-1)
-    upper = torch.triu(
-        torch.ones(n_agents, n_agents, dtype=torch.bool, device=observation.device), 1
-    )
-    collisions = ((separation < 2 * agent_radius) & upper).flatten(-2).sum(-1).float()
-    occupied = (closest < OCCUPIED_DISTANCE).sum(-1).float()
-    return {
-        "collisions": collisions,
-        "distance": closest.mean(-1),
-        "occupied_landmarks": occupied,
-        "success": (occupied == n_agents).float(),
-    }
+    return landmark_coverage(positions, landmarks, agent_radius)[1]
 
 
 def _mean_std(values: torch.Tensor) -> dict[str, float]:

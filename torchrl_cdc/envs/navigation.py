@@ -31,6 +31,30 @@ from torchrl_cdc.envs.base import ARENA_HALF_WIDTH, SwarmScenario
 OCCUPIED_DISTANCE = 0.1
 
 
+def landmark_coverage(
+    positions: torch.Tensor, landmarks: torch.Tensor, agent_radius: float
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Each landmark's distance to its closest agent ``[..., K]`` and the task's per-step info,
+    from agent positions ``[..., N, 2]`` and landmarks ``[..., K, 2]``: colliding pairs, the mean
+    of those distances, the landmarks occupied (an agent within ``OCCUPIED_DISTANCE``) and
+    success (all of them)."""
+    n = positions.shape[-2]
+    closest = (
+        torch.linalg.vector_norm(landmarks.unsqueeze(-3) - positions.unsqueeze(-2), dim=-1)
+        .min(-2)
+        .values
+    )
+    separation = torch.linalg.vector_norm(positions.unsqueeze(-2) - positions.unsqueeze(-3), dim=-1)
+    upper = torch.triu(torch.ones(n, n, dtype=torch.bool, device=positions.device), 1)
+    occupied = (closest < OCCUPIED_DISTANCE).sum(-1).float()
+    return closest, {
+        "collisions": ((separation < 2 * agent_radius) & upper).flatten(-2).sum(-1).float(),
+        "distance": closest.mean(-1),
+        "occupied_landmarks": occupied,
+        "success": (occupied == landmarks.shape[-2]).float(),
+    }
+
+
 class NavigationScenario(SwarmScenario):
     """Navigation Control: cover every landmark while avoiding collisions."""
 
@@ -51,7 +75,6 @@ class NavigationScenario(SwarmScenario):
         index = torch.arange(n, device=world.device)
         # others[i] lists the agents other than i, in index order.
         self._others = index.repeat(n, 1)[index.view(-1, 1) != index].view(n, n - 1)
-        self._upper_pairs = torch.triu(torch.ones(n, n, dtype=torch.bool, device=world.device), 1)
 
     def reset_entities(self, env_index: int | None) -> None:
         n = self.n_agents
@@ -66,12 +89,7 @@ class NavigationScenario(SwarmScenario):
         batch, n, _ = positions.shape
         to_landmarks = self.landmark_pos.unsqueeze(1) - positions.unsqueeze(2)  # [B, N, K, 2]
         to_agents = positions.unsqueeze(1) - positions.unsqueeze(2)  # [B, i, j, 2]: j - i
-        closest = torch.linalg.vector_norm(to_landmarks, dim=-1).min(1).values  # [B, K]
-        separation = torch.linalg.vector_norm(to_agents, dim=-1)
-        colliding = (separation < 2 * self.agent_radius) & self._upper_pairs
-        collisions = colliding.flatten(1).sum(-1).float()
-        occupied = (closest < OCCUPIED_DISTANCE).sum(-1)
-        success = occupied == n
+        closest, info = landmark_coverage(positions, self.landmark_pos, self.agent_radius)
         others = to_agents[:, torch.arange(n, device=positions.device).unsqueeze(1), self._others]
         obs = torch.cat(
             (
@@ -82,15 +100,5 @@ class NavigationScenario(SwarmScenario):
             ),
             dim=-1,
         )
-        reward = -closest.sum(-1) - self.config["collision_penalty"] * collisions
-        return {
-            "obs": obs,
-            "reward": reward,
-            "success": success,
-            "info": {
-                "collisions": collisions,
-                "distance": closest.mean(-1),
-                "occupied_landmarks": occupied.float(),
-                "success": success.float(),
-            },
-        }
+        reward = -closest.sum(-1) - self.config["collision_penalty"] * info["collisions"]
+        return {"obs": obs, "reward": reward, "success": info["success"] > 0, "info": info}

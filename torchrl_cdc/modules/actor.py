@@ -7,7 +7,10 @@
 3. :class:`~torchrl_cdc.modules.PolicyHead` (Eq. 7): ``m -> a``.
 
 All parameters are shared by the agents and every operation is applied per pair or per agent,
-so the actor runs with any number of agents and is permutation-equivariant.
+so the actor runs with any number of agents and is permutation-equivariant. With two agents
+and no self-loops the heat kernel's weights are one fixed matrix whatever ``s_01`` is (the
+normalised Laplacian is ``[[1, -1], [-1, 1]]`` for every ``s_01 > 0``), so ``phi_s`` learns
+nothing there; ``self_loops=True`` or ``"softmax"`` make the weights depend on ``S``.
 """
 
 from __future__ import annotations

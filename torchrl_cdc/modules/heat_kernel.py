@@ -180,11 +180,18 @@ def normalized_laplacian(strength: Tensor, mask: Tensor | None = None) -> Tensor
     return _normalized_laplacian(_prepare_strength(strength, mask)).to(strength.dtype)
 
 
-def _normalized_laplacian(s: Tensor) -> Tensor:
+def _inverse_sqrt_degree(s: Tensor) -> tuple[Tensor, Tensor]:
+    """``(d^-1/2, d > 0)`` per node, 0 for an isolated one (the forward's and the backward's
+    shared convention)."""
     degree = s.sum(-1)
     connected = degree > 0
     # clamp keeps rsqrt finite at d = 0; its gradient there is 0, the documented convention.
     inv_sqrt = torch.where(connected, degree.clamp_min(1e-300).rsqrt(), torch.zeros_like(degree))
+    return inv_sqrt, connected
+
+
+def _normalized_laplacian(s: Tensor) -> Tensor:
+    inv_sqrt, connected = _inverse_sqrt_degree(s)
     adjacency = inv_sqrt.unsqueeze(-1) * s * inv_sqrt.unsqueeze(-2)
     adjacency = 0.5 * (adjacency + adjacency.mT)
     return torch.diag_embed(connected.to(s.dtype)) - adjacency
@@ -248,9 +255,7 @@ def _strength_grad(s: Tensor, grad_laplacian: Tensor) -> Tensor:
     ``dF/ds_ab = -G_ab r_a r_b + r_a^2 sum_v G_av A_av``. Every edge of an isolated node gets 0
     (the module's convention): the formula would keep the term through the other end's degree.
     """
-    degree = s.sum(-1)
-    connected = degree > 0
-    inv_sqrt = torch.where(connected, degree.clamp_min(1e-300).rsqrt(), torch.zeros_like(degree))
+    inv_sqrt, connected = _inverse_sqrt_degree(s)
     outer = inv_sqrt.unsqueeze(-1) * inv_sqrt.unsqueeze(-2)
     scaled = grad_laplacian * outer
     grad = (inv_sqrt.square() * (scaled * s).sum(-1)).unsqueeze(-1) - scaled

@@ -8,11 +8,7 @@ multi-agent examples. This copies the root flags of ``"next"`` into the group wh
 from __future__ import annotations
 
 from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
-
-
-def _as_tuple(key: NestedKey) -> tuple[str, ...]:
-    return (key,) if isinstance(key, str) else tuple(key)
+from tensordict.utils import NestedKey, unravel_key
 
 
 def broadcast_root_flags(
@@ -28,9 +24,9 @@ def broadcast_root_flags(
         flag_keys: group-level flag key -> root flag name, e.g.
             ``{("agents", "done"): "done", ("agents", "terminated"): "terminated"}``.
     """
-    reward_shape = tensordict.get(("next", *_as_tuple(reward_key))).shape
+    reward_shape = tensordict.get(unravel_key(("next", reward_key))).shape
     for group_key, root_key in flag_keys.items():
-        next_key = ("next", *_as_tuple(group_key))
+        next_key = unravel_key(("next", group_key))
         if next_key in tensordict.keys(include_nested=True):
             continue
         root_flag = tensordict.get(("next", root_key))
