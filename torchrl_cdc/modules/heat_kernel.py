@@ -43,7 +43,7 @@ float64 whatever the input dtype, and the result is cast back. With a float32 de
 entries of ``H`` are only resolved to about 1e-7, and on random sigmoid graphs about 1 entry in
 30,000 then gets a different ``p_hat`` than the exact definition (an error of up to one grid
 step, ~5e-3 in ``H``); in float64 the selection matches a matrix-exponential reference and the
-decomposition costs about the same on CPU.
+decomposition costs about the same on CPU. A device without float64 (Apple's MPS) cannot run it.
 
 Gradients are exact for the selected times ``p_hat`` held constant (the selection is piecewise
 constant in ``S``). Back-propagation through ``torch.linalg.eigh`` is not used: it is undefined at

@@ -5,7 +5,9 @@ collector adds exploration noise with TorchRL's ``AdditiveGaussianModule`` or
 ``OrnsteinUhlenbeckProcessModule``. Discrete actions are one-hot: under exploration (and in the
 loss, as in the paper) they are straight-through Gumbel-softmax samples, so gradients reach the
 logits; under ``ExplorationType.DETERMINISTIC``, ``MODE`` or ``MEAN`` (the types under which
-TorchRL's noise modules add no noise) they are the greedy one-hot.
+TorchRL's noise modules add no noise) they are the greedy one-hot. They are floating point, for
+the straight-through gradient, where VMAS's ``OneHot`` spec is integer: ``spec.is_in`` says
+no to them, and collectors cast them on the way into the env.
 """
 
 from __future__ import annotations
