@@ -7,7 +7,7 @@ loss, as in the paper) they are straight-through Gumbel-softmax samples, so grad
 logits; under ``ExplorationType.DETERMINISTIC``, ``MODE`` or ``MEAN`` (the types under which
 TorchRL's noise modules add no noise) they are the greedy one-hot. They are floating point, for
 the straight-through gradient, where VMAS's ``OneHot`` spec is integer: ``spec.is_in`` says
-no to them, and collectors cast them on the way into the env.
+no to them, while the VMAS envs take them as they are.
 """
 
 from __future__ import annotations
