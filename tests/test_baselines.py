@@ -320,3 +320,47 @@ def test_baseline_episode_draws_without_a_graph(tmp_path, monkeypatch):
     monkeypatch.setattr("sys.argv", ["heat_kernel.py", "--graphs-from", str(out), "--no-write"])
     with pytest.raises(SystemExit, match="MessageWeighting"):
         bench.main()
+
+
+def _collected_noise(recipe, steps: int, envs: int = 4000):
+    """Per-step std of what the collector's exploration adds to a zero action, over ``steps``
+    steps of one episode (``is_init`` at the first), after the recipe's anneal so far."""
+    import torch
+    from tensordict import TensorDict
+
+    n_agents = recipe.exploration_module.spec.shape[0]
+    state = TensorDict({"is_init": torch.ones(envs, 1, dtype=torch.bool)}, [envs])
+    stds = []
+    torch.manual_seed(0)
+    for _ in range(steps):
+        state["agents", "action"] = torch.zeros(envs, n_agents, 2)
+        state = recipe.exploration_module(state)
+        stds.append(float(state["agents", "action"].std()))
+        state["is_init"] = torch.zeros(envs, 1, dtype=torch.bool)
+    return stds
+
+
+@pytest.mark.parametrize("exploration", ["gaussian", "ou"])
+def test_sigma_is_the_collected_noise_std_and_anneals_to_sigma_end(exploration):
+    from torchrl_cdc.algorithms.cdc import CDCConfig, CDCRecipe
+    from torchrl_cdc.envs import make_env
+
+    env = make_env("formation", 3, 2, seed=0)
+    config = CDCConfig(
+        exploration=exploration, sigma_init=0.3, sigma_end=0.1, sigma_anneal_frames=1_000
+    )
+    recipe = CDCRecipe(env, config)
+    # OU starts from 0 each episode and settles within about 1 / theta steps.
+    late = _collected_noise(recipe, 40)[-10:]
+    assert all(0.27 < std < 0.33 for std in late), late
+    recipe.after_collection(500)
+    assert all(0.18 < std < 0.22 for std in _collected_noise(recipe, 40)[-10:])
+    recipe.after_collection(5_000)
+    assert all(0.09 < std < 0.11 for std in _collected_noise(recipe, 40)[-10:])
+
+
+def test_sigma_anneal_frames_must_be_positive():
+    from torchrl_cdc.algorithms.cdc import CDCConfig
+
+    with pytest.raises(ValueError, match="sigma_anneal_frames"):
+        CDCConfig(sigma_anneal_frames=-5).validate()

@@ -7,6 +7,7 @@ with gradient clipping, and the checkpoint state.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -55,6 +56,10 @@ class DeterministicActorCriticConfig:
             raise ValueError("learning rates must be positive")
         if self.sigma_end > self.sigma_init or self.sigma_end < 0:
             raise ValueError("need 0 <= sigma_end <= sigma_init")
+        if isinstance(self.sigma_anneal_frames, bool) or self.sigma_anneal_frames < 1:
+            raise ValueError(
+                f"sigma_anneal_frames must be a positive integer, got {self.sigma_anneal_frames!r}"
+            )
         if self.action_penalty < 0:
             raise ValueError(f"action_penalty must be >= 0, got {self.action_penalty}")
         if not self.max_grad_norm > 0:
@@ -72,6 +77,7 @@ def make_ddpg_loss(
     return CDCLoss(actor, critic, action_penalty=config.action_penalty)
 
 
+OU_THETA = 0.15
 _NOISE_FIELDS = ("exploration", "sigma_init", "sigma_end", "sigma_anneal_frames")
 
 
@@ -135,10 +141,17 @@ class DeterministicActorCriticRecipe(OffPolicyRecipe):
                 annealing_num_steps=steps,
                 **common,
             ).to(self.device)
+        # One step of the process per env step (DDPG's OU: theta 0.15), scaled so that sigma is
+        # its stationary standard deviation, as for the Gaussian; it starts from 0 each episode.
+        # The anneal scales the whole process (TorchRL's eps), linearly to sigma_end.
+        theta, sigma = OU_THETA, float(self.config.sigma_init)
         return OrnsteinUhlenbeckProcessModule(
+            eps_init=1.0,
+            eps_end=self.config.sigma_end / sigma if sigma else 1.0,
             annealing_num_steps=steps,
-            sigma=float(self.config.sigma_init),
-            sigma_min=float(self.config.sigma_end),
+            theta=theta,
+            dt=1.0,
+            sigma=sigma * math.sqrt(2 * theta - theta**2),
             is_init_key="is_init",
             **common,
         ).to(self.device)
