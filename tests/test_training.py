@@ -315,6 +315,14 @@ def test_bad_flags_give_clear_errors(tmp_path, capsys, flags, message):
     assert message in capsys.readouterr().err
 
 
+def test_a_budget_within_the_warm_up_is_refused_before_the_run_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit):  # the default 10,000-frame warm-up: not one update
+        cli.main(["cdc"], "test", ["--frames", "2000", "--num-envs", "10", "--out", str(out)])
+    assert "within the 10,000-frame warm-up" in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("kind", ["wandb", "tensorboard"])
 def test_a_missing_logger_package_is_refused_before_the_run_folder(
     tmp_path, capsys, monkeypatch, kind

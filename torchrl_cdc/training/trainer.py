@@ -159,6 +159,14 @@ class Trainer:
         self.env = self._make_env(config.num_envs, config.seed)
         self.eval_env = self._make_env(config.eval_episodes, config.seed + 10_000)
         self.recipe = recipe_factory(self.env)
+        warmup = (
+            self.recipe.schedule.warmup_frames if isinstance(self.recipe, OffPolicyRecipe) else 0
+        )
+        if config.frames <= warmup:
+            raise ValueError(
+                f"--frames {config.frames:,} is within the {warmup:,}-frame warm-up of random "
+                "exploration, so no update would run: train longer, or use --preset tiny"
+            )
         check_logger_available(config.logger)
         # Only once the task, the recipe and the logger's package are checked, so that bad
         # settings leave no folders.
