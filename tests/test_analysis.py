@@ -26,7 +26,7 @@ from torchrl_cdc.analysis import (
 from torchrl_cdc.analysis.plots import frame_steps
 from torchrl_cdc.envs import make_env
 from torchrl_cdc.modules import HeatKernelAttention
-from torchrl_cdc.training import cli
+from torchrl_cdc.training import cli, load_run, make_run_env
 from torchrl_cdc.training.evaluation import evaluate_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -381,6 +381,25 @@ def test_rest_probe_starts_at_the_optimum(runs, tmp_path):
     assert not rest_action(env).any()
     discrete = make_env("formation", n_agents=3, num_envs=2, seed=0, continuous_actions=False)
     assert (rest_action(discrete).argmax(-1) == 0).all()
+
+    # |dQ/da_j| is one agent's slope of the team value, against central differences.
+    from torchrl_cdc.analysis.rest import _state_action_value, value_and_action_slope
+
+    probe_env = make_run_env(runs["formation"], 2, seed=0)
+    loaded = load_run(runs["formation"], probe_env, with_recipe=True)
+    observation, action = place_on_targets(probe_env), rest_action(probe_env)
+    _, slope = value_and_action_slope(loaded.recipe, observation, action)
+    step, gradient = 1e-3, torch.zeros_like(action)
+    for index in range(action.shape[-1]):
+        shift = torch.zeros_like(action)
+        shift[:, 1, index] = step
+        with torch.no_grad():
+            up, down = (
+                _state_action_value(loaded.recipe, observation, action + sign * shift)[:, 0, 0]
+                for sign in (1, -1)
+            )
+        gradient[:, 1, index] = (up - down) / (2 * step)
+    torch.testing.assert_close(slope[:, 1], gradient[:, 1].norm(dim=-1), rtol=0.02, atol=1e-4)
 
     script = load_script("benchmarks/rest_probe.py")
     out = tmp_path / "rest.json"

@@ -34,7 +34,7 @@ from torchrl_cdc.envs import episode_horizon, scenario_of
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.run_loader import load_run, make_run_env
 
-__all__ = ["DRIFT_STEPS", "place_on_targets", "rest_action", "rest_probe"]
+__all__ = ["DRIFT_STEPS", "place_on_targets", "rest_action", "rest_probe", "value_and_action_slope"]
 
 DRIFT_STEPS = (1, 5, 10, 25)  # and the episode's last step
 
@@ -74,6 +74,19 @@ def _state_action_value(recipe: Any, observation: TensorDictBase, action: Tensor
         return loss.value_network(tensordict).get(loss.tensor_keys.state_action_value)
 
 
+def value_and_action_slope(
+    recipe: Any, observation: TensorDictBase, action: Tensor
+) -> tuple[Tensor, Tensor]:
+    """The critic's team value ``Q (..., N, 1)`` at ``action`` and each agent's ``|dQ/da_j|``
+    ``(..., N)``, from one pass."""
+    probe_action = action.clone().requires_grad_(True)
+    value = _state_action_value(recipe, observation, probe_action)
+    # The team value is broadcast to every agent: one copy of it, or the slope would be N times
+    # dQ/da_j.
+    (slope,) = torch.autograd.grad(value[..., 0, :].sum(), probe_action)
+    return value.detach(), slope.norm(dim=-1)
+
+
 def rest_probe(
     run_dir: str | Path, episodes: int = 200, *, seed: int = 777, checkpoint: str = "best.pt"
 ) -> dict[str, Any]:
@@ -87,12 +100,8 @@ def rest_probe(
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         actor = loaded.policy(observation.clone())[AGENTS.action]
         q_actor = _state_action_value(loaded.recipe, observation, actor).reshape(episodes, -1)
-    # One critic pass at rest gives both Q(o*, rest) and its slope in the action alone.
-    probe_action = rest.clone().requires_grad_(True)
-    q_rest = _state_action_value(loaded.recipe, observation, probe_action)
-    (slope,) = torch.autograd.grad(q_rest.sum(), probe_action)
-    slope = slope.norm(dim=-1)
-    q_rest = q_rest.detach().reshape(episodes, -1)
+    q_rest, slope = value_and_action_slope(loaded.recipe, observation, rest)
+    q_rest = q_rest.reshape(episodes, -1)
 
     horizon = episode_horizon(env)
     report_after = {*DRIFT_STEPS, horizon - 1}
