@@ -109,6 +109,26 @@ def test_centrality_matches_networkx():
     torch.testing.assert_close(eigenvector_centrality(torch.eye(3)), torch.full((3,), 3**-0.5))
 
 
+def test_centrality_of_an_ablations_weights_counts_what_the_others_take():
+    nx = pytest.importorskip("networkx")
+    generator = torch.Generator().manual_seed(1)
+    # Row-stochastic, as softmax, k-NN and the mean give: every row degree is the same.
+    weights = torch.softmax(torch.randn(5, 5, generator=generator, dtype=torch.float64), -1)
+    graph = nx.DiGraph()
+    for u in range(5):
+        for v in range(5):
+            if u != v:
+                graph.add_edge(u, v, weight=float(weights[u, v]))
+    in_degrees = dict(graph.in_degree(weight="weight"))
+    expected = nx.eigenvector_centrality_numpy(graph, weight="weight")
+    torch.testing.assert_close(
+        degree_centrality(weights), torch.tensor([in_degrees[i] for i in range(5)]).double()
+    )
+    torch.testing.assert_close(
+        eigenvector_centrality(weights), torch.tensor([expected[i] for i in range(5)]).double()
+    )
+
+
 def test_frame_steps():
     assert frame_steps(50, 5) == [0, 12, 24, 37, 49]
     assert frame_steps(3, 5) == [0, 1, 2]

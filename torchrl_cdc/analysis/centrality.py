@@ -4,13 +4,18 @@ The graph at step ``t`` has the agents as nodes and the message weights ``H^t_uv
 heat kernel, Eq. 5) as edge weights; the diagonal ``H^t_uu`` is an agent's own heat, not a
 connection, so both measures below leave it out.
 
-* Degree centrality (Table 3): the weighted degree ``d_u = sum_{v != u} H_uv``. The paper
+* Degree centrality (Table 3): the weighted degree ``d_v = sum_{u != v} H_uv``. The paper
   describes it as "the number of connections of each agent"; with real-valued heat every pair
   is connected, so the weighted degree (networkx's ``G.degree(weight="weight")``) is the
   quantity whose spread across nodes can change over an episode. Table 3 reports its mean and
   standard deviation across nodes at the first and the last step of the episodes.
 * Eigenvector centrality (Fig. 6): the Perron eigenvector of the episode-averaged
   ``(sum_t H^t) / T``, non-negative with unit Euclidean norm (networkx's convention).
+
+``H_uv`` is how much agent ``u`` takes of ``v``'s message (Eq. 6), so both measures count what the
+others take from an agent: the column sums and the left eigenvector (networkx's in-edges of a
+directed graph). For the heat kernel, which is symmetric, rows and columns agree; the ablations'
+weights (softmax, k-NN, mean) are not symmetric, and their rows sum to a constant.
 """
 
 from __future__ import annotations
@@ -46,20 +51,27 @@ def _off_diagonal(weights: Tensor) -> Tensor:
 
 
 def degree_centrality(weights: Tensor) -> Tensor:
-    """Weighted degrees ``d_u = sum_{v != u} W_uv`` (..., N) of graphs ``W`` (..., N, N)."""
-    return _off_diagonal(weights).sum(-1)
+    """Weighted degrees ``d_v = sum_{u != v} W_uv`` (..., N) of graphs ``W`` (..., N, N): what
+    the others take from each agent."""
+    return _off_diagonal(weights).sum(-2)
 
 
 def eigenvector_centrality(weights: Tensor) -> Tensor:
-    """Eigenvector centrality (..., N) of symmetric non-negative graphs ``W`` (..., N, N).
+    """Eigenvector centrality (..., N) of non-negative graphs ``W`` (..., N, N).
 
-    The eigenvector of the largest eigenvalue of ``W`` without its diagonal, made non-negative
-    and of unit norm. A graph without edges gets the uniform vector ``1 / sqrt(N)``.
+    The left eigenvector of the largest eigenvalue of ``W`` without its diagonal (``W^T x =
+    lambda x``), made non-negative and of unit norm. A graph without edges gets the uniform
+    vector ``1 / sqrt(N)``.
     """
     adjacency = _off_diagonal(weights).double()
-    adjacency = 0.5 * (adjacency + adjacency.mT)
-    _, vectors = torch.linalg.eigh(adjacency)
-    principal = vectors[..., -1]
+    if torch.equal(adjacency, adjacency.mT):
+        _, vectors = torch.linalg.eigh(adjacency)
+        principal = vectors[..., -1]
+    else:
+        values, vectors = torch.linalg.eig(adjacency.mT)
+        largest = values.real.argmax(-1, keepdim=True).unsqueeze(-2)
+        largest = largest.expand(*vectors.shape[:-1], 1)
+        principal = vectors.gather(-1, largest).squeeze(-1).real
     # The Perron vector has one sign; eigh may return either.
     principal = principal * torch.where(principal.sum(-1, keepdim=True) < 0, -1.0, 1.0)
     principal = principal.clamp_min(0.0)
