@@ -192,9 +192,10 @@ EARLIER_GRID_ROWS = (
     "cdc-directed-action-penalty0.3",
 )
 # Screen rows measured with 10 updates per 1,000 frames (and the 0.05 grid unless they set
-# another), the schedule before the current one: archived in results/archive/runs_v4_*.
+# another), the schedule before the current one: archived in results/archive/runs_v4_*. The
+# global average reads no grid (its archived commands' --time-step 0.05 had no effect).
 EARLIER_SCHEDULE = {
-    "cdc-mean": [*VARIANTS["cdc-mean"][1], *EARLIER_GRID],
+    "cdc-mean": VARIANTS["cdc-mean"][1],
     "cdc-time-step0.2": ["--time-step", "0.2"],
     "cdc-sigma-anneal0.1": [*VARIANTS["cdc-sigma-anneal0.1"][1], *EARLIER_GRID],
 }

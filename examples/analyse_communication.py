@@ -30,7 +30,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--frames", type=int, default=5, help="PNG frames of the drawn episode; 0 for every step"
     )
     parser.add_argument("--n-agents", type=int, help="roll out with another team size")
-    parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
+    parser.add_argument(
+        "--checkpoint",
+        default="best.pt",
+        help="a file in RUN_DIR/checkpoints: best.pt, last.pt or policy_<frames>.pt",
+    )
     parser.add_argument("--seed", type=int, default=12_345)
     parser.add_argument("--max-steps", type=int, help="cut the episodes after this many steps")
     parser.add_argument("--fps", type=int, default=5, help="GIF frame rate")

@@ -7,6 +7,7 @@ communication graph for CDC and its ablations, the agents alone for MADDPG and I
 """
 
 import argparse
+import fnmatch
 import importlib.util
 import json
 import sys
@@ -42,10 +43,14 @@ def main(argv: list[str] | None = None) -> dict:
     if (args.run_dir is None) == (args.pretrained is None):
         parser.error("give a run directory or --pretrained NAME (not both)")
     if args.json is not None and (args.json.parent / "config.json").is_file():
-        if args.json.name in ("eval.json", "config.json"):
+        # eval.json, and eval_<frames>.json: the result a --frames extension kept.
+        if args.json.name == "config.json" or fnmatch.fnmatch(args.json.name, "eval*.json"):
             parser.error(
                 f"--json {args.json} would replace the run's own record; pick another file"
             )
+    if args.gif is not None and (args.gif.parent.parent / "config.json").is_file():
+        if args.gif.parent.name == "analysis" and args.gif.exists():
+            parser.error(f"--gif {args.gif} would replace the run's analysis; pick another file")
     if args.gif and importlib.util.find_spec("matplotlib") is None:
         parser.error("--gif needs matplotlib: pip install 'torchrl-cdc[plot]'")
     try:

@@ -218,6 +218,12 @@ def test_analyse_pack_marks_leaders(runs, tmp_path):
     assert graph["leaders"] == [0, 1] and graph["scenario"] == "pack"
     assert len(list((out / "frames").glob("*.png"))) == 3
     assert not (out / "episode_0.gif").exists()
+    # A redraw leaves no GIF of another episode (or checkpoint) beside its graph.json.
+    (out / "episode_1.gif").write_bytes(b"GIF89a")
+    script.main(
+        [str(runs["pack"]), "--episodes", "2", "--max-steps", "3", "--no-gif", "--out", str(out)]
+    )
+    assert not list(out.glob("episode_*.gif"))
 
 
 def test_team_size_transfer_script(runs, tmp_path):

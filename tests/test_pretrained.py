@@ -59,11 +59,16 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
 
     # Output paths that can't be written are refused before the evaluation, not after it.
     (tmp_path / "a_file").write_text("")
+    analysis_gif = run / "analysis" / "episode_0.gif"  # what analyse_communication drew
+    analysis_gif.parent.mkdir(exist_ok=True)
+    analysis_gif.write_bytes(b"GIF89a")
     for flag, bad, says in (
         ("--gif", tmp_path / "episode.txt", "must name a .gif file"),
         ("--gif", tmp_path / "a_file" / "episode.gif", "is a file, not a folder"),
         ("--json", tmp_path, "must name a .json file"),
         ("--json", run / "eval.json", "would replace the run's own record"),
+        ("--json", run / "eval_2500000.json", "would replace the run's own record"),
+        ("--gif", analysis_gif, "would replace the run's analysis"),
     ):
         with pytest.raises(SystemExit):
             evaluate.main(["--pretrained", "tiny_formation", flag, str(bad)])

@@ -306,6 +306,12 @@ def test_existing_run_is_not_overwritten(tmp_path):
         (["--collector", "multisync", "--collector-workers", "3"], "multiple of collector_workers"),
         (["--collector-workers", "4"], "multisync collector only"),
         (["--actions", "discrete", "--sigma-init", "0.5"], "sigma_init set the continuous"),
+        # Settings the rest of the configuration leaves without effect.
+        (["--weighting", "mean", "--delta", "0.1"], "--delta (only weighting 'heat'"),
+        (["--weighting", "softmax", "--fixed-time", "2"], "--fixed-time"),
+        (["--critic", "mlp", "--critic-hidden", "128"], "--critic-hidden (the MLP critic"),
+        (["--critic", "mlp", "--shuffle-agents"], "--shuffle-agents"),
+        (["--sigma-anneal-frames", "5000"], "nothing anneals"),
     ],
 )
 def test_bad_flags_give_clear_errors(tmp_path, capsys, flags, message):

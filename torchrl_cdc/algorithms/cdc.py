@@ -35,6 +35,7 @@ from torchrl_cdc.modules import (
     CDCActor,
     MLPCentralCritic,
     RecurrentCentralCritic,
+    settings_unused_by,
     weighting_kwargs,
 )
 
@@ -77,6 +78,13 @@ class CDCConfig(DeterministicActorCriticConfig):
         "critic_head_sizes": (64,),
         "time_step": 0.05,
     }
+
+    def unused_settings(self) -> dict[str, str]:
+        unused = {**super().unused_settings(), **settings_unused_by(self.weighting)}
+        if self.critic == "mlp":
+            for name in ("critic_hidden", "critic_encoder", "critic_head_sizes", "shuffle_agents"):
+                unused[name] = "the MLP critic has the actor's hidden_sizes and no LSTM"
+        return unused
 
     def validate(self) -> None:
         super().validate()

@@ -46,6 +46,13 @@ class DeterministicActorCriticConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def unused_settings(self) -> dict[str, str]:
+        """The settings these others leave without effect, each with why: a flag that sets one
+        would be recorded in the run's config without having applied."""
+        if self.sigma_end == self.sigma_init:
+            return {"sigma_anneal_frames": "sigma_end equals sigma_init, so nothing anneals"}
+        return {}
+
     def validate(self) -> None:
         self.schedule.validate()
         if self.exploration not in EXPLORATIONS:

@@ -59,6 +59,10 @@ class IPPOConfig:
     # IPPO diverges without it (benchmarks/results, variant ippo-norm-adv).
     normalize_advantage: bool = False
 
+    def unused_settings(self) -> dict[str, str]:
+        """Settings these others leave without effect, each with why (none here)."""
+        return {}
+
     def validate(self) -> None:
         if self.epochs <= 0 or self.minibatch_size <= 0:
             raise ValueError("epochs and minibatch_size must be positive")

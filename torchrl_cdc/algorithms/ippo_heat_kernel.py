@@ -40,6 +40,7 @@ from torchrl_cdc.modules import (
     WEIGHTINGS,
     GraphBuilder,
     HeatKernelAttention,
+    settings_unused_by,
     weighting_kwargs,
 )
 
@@ -61,6 +62,9 @@ class IPPOHeatKernelConfig(IPPOConfig):
     # Spacing of the stable-time grid, as CDCConfig.time_step.
     time_step: float = DEFAULT_TIME_STEP
     fixed_time: float = 1.0
+
+    def unused_settings(self) -> dict[str, str]:
+        return {**super().unused_settings(), **settings_unused_by(self.weighting)}
 
     def validate(self) -> None:
         super().validate()

@@ -3,7 +3,10 @@
 Decentralised actors (one MLP shared by all agents, two hidden layers of 64, the same
 ``PolicyHead`` as CDC but fed the agent's own observation) and a centralised MLP critic over
 all agents' observations and actions. Discrete actions use the straight-through
-Gumbel-softmax, as in MADDPG. Optimisation, exploration and schedule are CDC's. The loss is
+Gumbel-softmax, as in MADDPG. Optimisation and exploration are CDC's; the schedule is the
+paper's (one update of 1024 per 100 frames, ten after every 1,000), where CDC's default makes four
+of 512 after every 100 (``CDC_SCHEDULE``; the ``maddpg-4-updates-of-512-per-100-frames`` variant
+of ``benchmarks/compare.py`` gives MADDPG that one). The loss is
 ``CDCLoss``, TorchRL's ``DDPGLoss`` with group keys and the 1e-3 penalty on the actor's squared
 pre-activations that Lowe et al.'s code applies (``--action-penalty 0`` gives plain
 ``DDPGLoss``); nothing in it is specific to CDC's actor or critic.

@@ -174,10 +174,12 @@ def _write_frames(
     written["frames_strip"] = str(
         save_frame_strip(rollout, episode, out_dir / "frames_strip.png", steps)
     )
+    animation = out_dir / f"episode_{episode}.gif"
     if gif:
-        written["gif"] = str(
-            save_gif(rollout, episode, out_dir / f"episode_{episode}.gif", fps=fps)
-        )
+        written["gif"] = str(save_gif(rollout, episode, animation, fps=fps))
+    # Likewise a GIF of another episode, or of this one by an earlier checkpoint.
+    for stale in set(out_dir.glob("episode_*.gif")) - ({animation} if gif else set()):
+        stale.unlink()
     return written
 
 

@@ -5,6 +5,7 @@ from torchrl_cdc.modules.attention import (
     WEIGHTINGS,
     HeatKernelAttention,
     MessageWeighting,
+    settings_unused_by,
     weighting_kwargs,
 )
 from torchrl_cdc.modules.critic import (
@@ -34,6 +35,7 @@ __all__ = [
     "fixed_time_heat_kernel",
     "normalized_laplacian",
     "stable_heat_kernel",
+    "settings_unused_by",
     "weighting_kwargs",
     "CDCActor",
     "GraphBuilder",

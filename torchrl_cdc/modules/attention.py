@@ -51,7 +51,13 @@ from torchrl_cdc.modules.heat_kernel import (
     stable_heat_kernel,
 )
 
-__all__ = ["WEIGHTINGS", "HeatKernelAttention", "MessageWeighting", "weighting_kwargs"]
+__all__ = [
+    "WEIGHTINGS",
+    "HeatKernelAttention",
+    "MessageWeighting",
+    "settings_unused_by",
+    "weighting_kwargs",
+]
 
 WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
 
@@ -65,6 +71,17 @@ def weighting_kwargs(weighting: str, *, time_step: float, fixed_time: float) -> 
     if weighting == "heat_fixed":
         return {"p": fixed_time}
     return {}
+
+
+def settings_unused_by(weighting: str) -> dict[str, str]:
+    """The recipes' communication settings (as :func:`weighting_kwargs` reads them, and
+    ``delta``) that ``weighting`` leaves unused, each with the weighting that reads it."""
+    readers = {"delta": "heat", "time_step": "heat", "fixed_time": "heat_fixed"}
+    return {
+        name: f"only weighting {reader!r} reads it, not {weighting!r}"
+        for name, reader in readers.items()
+        if reader != weighting
+    }
 
 
 DEFAULT_IN_KEYS: tuple[NestedKey, NestedKey] = (

@@ -297,6 +297,14 @@ def _configs(args: argparse.Namespace, algorithms: list[str]) -> tuple[str, Trai
     train_config.scenario_kwargs = dict(args.scenario_kwarg)
     algo_config = _apply(spec.config_cls, values, spec.config_cls())
     algo_config.validate()
+    # Only the flags given: a preset or a default that goes unused is no claim about the run.
+    unused = [
+        f"{_flag(name)} ({why})"
+        for name, why in algo_config.unused_settings().items()
+        if getattr(args, name, None) is not None
+    ]
+    if unused:
+        raise ValueError(f"would have no effect, so it is refused: {'; '.join(sorted(unused))}")
     return algorithm, train_config, algo_config
 
 
