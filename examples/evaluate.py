@@ -13,10 +13,12 @@ import json
 import sys
 from pathlib import Path
 
+from torchrl_cdc.envs import check_vmas_task
 from torchrl_cdc.pretrained import available, pretrained_run_dir
 from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file
 from torchrl_cdc.training.evaluation import evaluate_run
+from torchrl_cdc.training.run_loader import load_run_configs
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -55,6 +57,8 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--gif needs matplotlib: pip install 'torchrl-cdc[plot]'")
     try:
         run_dir = args.run_dir or pretrained_run_dir(args.pretrained)
+        if args.gif:
+            check_vmas_task(load_run_configs(run_dir)[1].scenario, "--gif's drawings")
         result = evaluate_run(
             run_dir,
             n_agents=args.n_agents,

@@ -364,3 +364,11 @@ def test_sigma_anneal_frames_must_be_positive():
 
     with pytest.raises(ValueError, match="sigma_anneal_frames"):
         CDCConfig(sigma_anneal_frames=-5).validate()
+
+
+@pytest.mark.parametrize("clip_epsilon", [0.0, 1.5, -0.2])
+def test_ippo_clip_epsilon_must_be_in_the_open_unit_interval(clip_epsilon):
+    from torchrl_cdc.algorithms import IPPOConfig
+
+    with pytest.raises(ValueError, match="clip_epsilon"):
+        IPPOConfig(clip_epsilon=clip_epsilon).validate()

@@ -122,3 +122,11 @@ def test_rewards_and_observations_match_mpe2(name: str, module) -> None:
                 expected_reward += collisions / 2
             reward = out["next", "agents", "reward"][b, 0, 0].item()
             assert reward == pytest.approx(expected_reward, abs=1e-4)
+
+
+def test_the_drawings_refuse_a_pettingzoo_task_up_front() -> None:
+    from torchrl_cdc.envs import check_vmas_task
+
+    check_vmas_task("formation", "the drawings")
+    with pytest.raises(ValueError, match="the drawings need a VMAS task .* not simple_spread_v3"):
+        check_vmas_task("simple_spread_v3", "the drawings")

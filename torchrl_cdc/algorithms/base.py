@@ -93,9 +93,6 @@ class Recipe(abc.ABC):
     @abc.abstractmethod
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
-    def to(self, device: torch.device | str) -> Recipe:
-        return self
-
 
 @dataclass
 class OffPolicySchedule:

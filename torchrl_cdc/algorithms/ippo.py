@@ -68,6 +68,10 @@ class IPPOConfig:
             raise ValueError("epochs and minibatch_size must be positive")
         if self.lr <= 0 or not 0 <= self.gamma <= 1 or not 0 <= self.lmbda <= 1:
             raise ValueError("need lr > 0 and gamma, lmbda in [0, 1]")
+        if not 0 < self.clip_epsilon < 1:
+            # 1 or more clamps the ratio to a bound at or below 0 (a NaN loss); below 0 the
+            # clamp's bounds are inverted.
+            raise ValueError(f"clip_epsilon must be in (0, 1), got {self.clip_epsilon}")
         if not self.max_grad_norm > 0:
             raise ValueError(
                 f"max_grad_norm must be positive (inf turns clipping off), got {self.max_grad_norm}"

@@ -35,6 +35,7 @@ from torchrl_cdc.analysis.plots import (
     save_gif,
 )
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
+from torchrl_cdc.envs import check_vmas_task
 from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.training.run_loader import LoadedRun, load_run_configs
 
@@ -90,6 +91,7 @@ def analyse_communication(
         )
     # Before the rollout, so that a refusal costs nothing.
     algorithm, train_config, _, _ = load_run_configs(run_dir)
+    check_vmas_task(train_config.scenario, "the drawings of the communication graph")
     identity = {"algorithm": algorithm, "checkpoint": checkpoint}
     identity["n_agents"] = n_agents or train_config.n_agents
     own_folder = out_dir.resolve() == (run_dir / "analysis").resolve()

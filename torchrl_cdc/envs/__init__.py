@@ -20,6 +20,7 @@ from torchrl_cdc.envs.line import LineScenario
 from torchrl_cdc.envs.make_env import (
     SCENARIO_CLASSES,
     SCENARIOS,
+    check_vmas_task,
     episode_horizon,
     make_env,
     scenario_name,
@@ -43,6 +44,7 @@ __all__ = [
     "NavigationScenario",
     "PackScenario",
     "SwarmScenario",
+    "check_vmas_task",
     "episode_horizon",
     "evaluate",
     "make_env",

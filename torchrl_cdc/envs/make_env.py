@@ -140,6 +140,13 @@ def task_of(name: str) -> str:
     return PETTINGZOO_TASKS.get(name, name)
 
 
+def check_vmas_task(name: str, needs: str) -> None:
+    """Refuse a task that is not one of the VMAS :data:`SCENARIOS` where ``needs`` (e.g. "the
+    drawings") reads the VMAS simulator's state, before any work is done."""
+    if name not in SCENARIOS:
+        raise ValueError(f"{needs} need a VMAS task ({', '.join(SCENARIOS)}), not {name}")
+
+
 def scenario_name(env: EnvBase) -> str:
     """The task name (one of :data:`SCENARIOS`) of an env built by :func:`make_env`.
 
