@@ -242,6 +242,28 @@ def test_cdc_network_sizes_must_be_positive(field, value):
         CDCConfig(**{field: value}).validate()
 
 
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("message_dim", 0),
+        ("strength_hidden_sizes", (0,)),
+        ("weighting", "max"),
+        ("delta", 1.0),
+        ("time_step", -0.2),
+    ],
+)
+@pytest.mark.parametrize("config_name", ["CDCConfig", "IPPOHeatKernelConfig"])
+def test_both_communicating_recipes_check_the_communication_settings_alike(
+    config_name, field, value
+):
+    """One set of checks for the graph builder and weighting settings: IPPO's heat-kernel
+    variant accepted a phi_s hidden layer of size 0 that CDC refused."""
+    import torchrl_cdc.algorithms as algorithms
+
+    with pytest.raises(ValueError, match=field):
+        getattr(algorithms, config_name)(**{field: value}).validate()
+
+
 def test_infinite_max_grad_norm_applies_the_raw_gradient():
     import math
 

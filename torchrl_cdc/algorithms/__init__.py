@@ -11,6 +11,7 @@ from torchrl_cdc.algorithms.base import (
     Recipe,
 )
 from torchrl_cdc.algorithms.cdc import CDC_SCHEDULE, CDCConfig, CDCRecipe
+from torchrl_cdc.algorithms.communication import CommunicationConfig
 from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
 from torchrl_cdc.algorithms.ippo_heat_kernel import IPPOHeatKernelConfig, IPPOHeatKernelRecipe
 from torchrl_cdc.algorithms.maddpg import MADDPGConfig, MADDPGRecipe
@@ -35,6 +36,7 @@ __all__ = [
     "CDC_SCHEDULE",
     "CDCConfig",
     "CDCRecipe",
+    "CommunicationConfig",
     "IPPOConfig",
     "IPPORecipe",
     "IPPOHeatKernelConfig",

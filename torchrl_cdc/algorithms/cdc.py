@@ -22,22 +22,14 @@ import torch
 from torchrl.envs import EnvBase
 
 from torchrl_cdc.algorithms.base import OffPolicySchedule
+from torchrl_cdc.algorithms.communication import CommunicationConfig
 from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticConfig,
     DeterministicActorCriticRecipe,
     make_ddpg_loss,
 )
 from torchrl_cdc.keys import AGENTS
-from torchrl_cdc.modules import (
-    DEFAULT_DELTA,
-    DEFAULT_TIME_STEP,
-    WEIGHTINGS,
-    CDCActor,
-    MLPCentralCritic,
-    RecurrentCentralCritic,
-    settings_unused_by,
-    weighting_kwargs,
-)
+from torchrl_cdc.modules import CDCActor, MLPCentralCritic, RecurrentCentralCritic
 
 CRITICS = ("lstm", "mlp")
 # Twice the paper's samples per frame, in four updates of half its batch. On Line N = 4 (2.5M
@@ -47,22 +39,11 @@ CDC_SCHEDULE = OffPolicySchedule(batch_size=512, frames_per_update=25)
 
 
 @dataclass
-class CDCConfig(DeterministicActorCriticConfig):
+class CDCConfig(CommunicationConfig, DeterministicActorCriticConfig):
     """Hyperparameters of CDC; every field is a command-line flag of ``examples/train_cdc.py``."""
 
     schedule: OffPolicySchedule = field(default_factory=lambda: replace(CDC_SCHEDULE))
-    message_dim: int = 64
     hidden_sizes: tuple[int, ...] = (64, 64)
-    weighting: str = "heat"
-    delta: float = DEFAULT_DELTA
-    # Spacing of the P = 300 diffusion times searched for the stable time (Eq. 5). The paper
-    # gives P but not the spacing: 0.2 searches p in (0, 60]; 0.05 (the earlier default) makes
-    # H_uu = 0.95 on every graph; 1.0 reads its "p = 1 to P" as integer times, which reach the
-    # stationary kernel on a connected graph.
-    time_step: float = DEFAULT_TIME_STEP
-    fixed_time: float = 1.0
-    # phi_s's hidden layers; () is one linear layer on c_uv (the paper's text: (64, 64)).
-    strength_hidden_sizes: tuple[int, ...] = ()
     critic: str = "lstm"
     critic_hidden: int = 64
     # The LSTM critic's Linear + ReLU encoder of each (o_i, a_i) and its Q head's hidden layers.
@@ -73,14 +54,13 @@ class CDCConfig(DeterministicActorCriticConfig):
     policy_sees_observation: bool = False
     # What a run saved before these fields existed was trained with, so it loads as it was.
     LEGACY_VALUES: ClassVar[dict[str, Any]] = {
-        "strength_hidden_sizes": (64, 64),
+        **CommunicationConfig.LEGACY_VALUES,
         "critic_encoder": False,
         "critic_head_sizes": (64,),
-        "time_step": 0.05,
     }
 
     def unused_settings(self) -> dict[str, str]:
-        unused = {**super().unused_settings(), **settings_unused_by(self.weighting)}
+        unused = super().unused_settings()
         if self.critic == "mlp":
             for name in ("critic_hidden", "critic_encoder", "critic_head_sizes", "shuffle_agents"):
                 unused[name] = "the MLP critic has the actor's hidden_sizes and no LSTM"
@@ -88,18 +68,11 @@ class CDCConfig(DeterministicActorCriticConfig):
 
     def validate(self) -> None:
         super().validate()
-        if self.weighting not in WEIGHTINGS:
-            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
         if self.critic not in CRITICS:
             raise ValueError(f"critic must be one of {CRITICS}, got {self.critic!r}")
-        if not 0.0 < self.delta < 1.0:
-            raise ValueError(f"delta must be in (0, 1), got {self.delta}")
-        if not self.time_step > 0.0:
-            raise ValueError(f"time_step must be positive, got {self.time_step}")
-        for name in ("message_dim", "critic_hidden"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("hidden_sizes", "strength_hidden_sizes", "critic_head_sizes"):
+        if self.critic_hidden <= 0:
+            raise ValueError(f"critic_hidden must be positive, got {self.critic_hidden}")
+        for name in ("hidden_sizes", "critic_head_sizes"):
             if any(size <= 0 for size in getattr(self, name)):
                 raise ValueError(f"{name} must be positive sizes, got {getattr(self, name)}")
 
@@ -120,9 +93,6 @@ class CDCRecipe(DeterministicActorCriticRecipe):
         observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
         action_spec = env.full_action_spec[AGENTS.action]
         n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
-        attention_kwargs = weighting_kwargs(
-            config.weighting, time_step=config.time_step, fixed_time=config.fixed_time
-        )
         actor = CDCActor(
             observation_dim,
             action_spec,
@@ -130,10 +100,9 @@ class CDCRecipe(DeterministicActorCriticRecipe):
             hidden_sizes=config.hidden_sizes,
             strength_hidden_sizes=config.strength_hidden_sizes,
             weighting=config.weighting,
-            delta=config.delta,
             directed_messages=config.directed_messages,
             policy_sees_observation=config.policy_sees_observation,
-            **attention_kwargs,
+            **config.weighting_kwargs(),
         ).to(device)
         if config.critic == "lstm":
             critic = RecurrentCentralCritic(

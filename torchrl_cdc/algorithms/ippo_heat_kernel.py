@@ -20,7 +20,6 @@ shared by the agents and act per agent or per pair, so the policy runs with any 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
 
 import torch
 from tensordict.nn import (
@@ -32,50 +31,18 @@ from tensordict.nn import (
 from tensordict.utils import NestedKey
 from torchrl.modules import MLP
 
+from torchrl_cdc.algorithms.communication import CommunicationConfig
 from torchrl_cdc.algorithms.ippo import IPPOConfig, IPPORecipe
 from torchrl_cdc.keys import AGENTS
-from torchrl_cdc.modules import (
-    DEFAULT_DELTA,
-    DEFAULT_TIME_STEP,
-    WEIGHTINGS,
-    GraphBuilder,
-    HeatKernelAttention,
-    settings_unused_by,
-    weighting_kwargs,
-)
+from torchrl_cdc.modules import GraphBuilder, HeatKernelAttention
 
 
 @dataclass
-class IPPOHeatKernelConfig(IPPOConfig):
+class IPPOHeatKernelConfig(CommunicationConfig, IPPOConfig):
     """IPPO's hyperparameters plus the communication layer's (CDC's defaults).
 
-    ``hidden_sizes`` sizes the graph builder's ``phi_c`` and the action MLP alike;
-    ``strength_hidden_sizes`` is ``phi_s``'s, as in :class:`~torchrl_cdc.algorithms.CDCConfig`.
+    ``hidden_sizes`` sizes the graph builder's ``phi_c`` and the action MLP alike.
     """
-
-    message_dim: int = 64
-    strength_hidden_sizes: tuple[int, ...] = ()
-    # What a run saved before these fields existed was trained with, so it loads as it was.
-    LEGACY_VALUES: ClassVar[dict[str, Any]] = {"strength_hidden_sizes": (64, 64), "time_step": 0.05}
-    weighting: str = "heat"
-    delta: float = DEFAULT_DELTA
-    # Spacing of the stable-time grid, as CDCConfig.time_step.
-    time_step: float = DEFAULT_TIME_STEP
-    fixed_time: float = 1.0
-
-    def unused_settings(self) -> dict[str, str]:
-        return {**super().unused_settings(), **settings_unused_by(self.weighting)}
-
-    def validate(self) -> None:
-        super().validate()
-        if self.weighting not in WEIGHTINGS:
-            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
-        if not 0.0 < self.delta < 1.0:
-            raise ValueError(f"delta must be in (0, 1), got {self.delta}")
-        if not self.time_step > 0.0:
-            raise ValueError(f"time_step must be positive, got {self.time_step}")
-        if self.message_dim <= 0:
-            raise ValueError(f"message_dim must be positive, got {self.message_dim}")
 
 
 class IPPOHeatKernelRecipe(IPPORecipe):
@@ -99,10 +66,7 @@ class IPPOHeatKernelRecipe(IPPORecipe):
             config.weighting,
             in_keys=(AGENTS.pairwise_message, AGENTS.connectivity),
             out_keys=(AGENTS.message,),
-            delta=config.delta,
-            **weighting_kwargs(
-                config.weighting, time_step=config.time_step, fixed_time=config.fixed_time
-            ),
+            **config.weighting_kwargs(),
         )
         head: torch.nn.Module = MLP(
             in_features=config.message_dim,

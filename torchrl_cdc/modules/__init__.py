@@ -5,8 +5,6 @@ from torchrl_cdc.modules.attention import (
     WEIGHTINGS,
     HeatKernelAttention,
     MessageWeighting,
-    settings_unused_by,
-    weighting_kwargs,
 )
 from torchrl_cdc.modules.critic import (
     MLPCentralCritic,
@@ -35,8 +33,6 @@ __all__ = [
     "fixed_time_heat_kernel",
     "normalized_laplacian",
     "stable_heat_kernel",
-    "settings_unused_by",
-    "weighting_kwargs",
     "CDCActor",
     "GraphBuilder",
     "PairwiseGraph",

@@ -46,7 +46,6 @@ from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
     _as_times,
     check_strength,
-    default_times,
     fixed_time_heat_kernel,
     stable_heat_kernel,
 )
@@ -55,33 +54,9 @@ __all__ = [
     "WEIGHTINGS",
     "HeatKernelAttention",
     "MessageWeighting",
-    "settings_unused_by",
-    "weighting_kwargs",
 ]
 
 WEIGHTINGS = ("heat", "heat_fixed", "softmax", "mean", "knn", "self")
-
-
-def weighting_kwargs(weighting: str, *, time_step: float, fixed_time: float) -> dict:
-    """The keyword arguments a recipe's ``time_step`` and ``fixed_time`` settings give
-    :class:`MessageWeighting` for ``weighting``: the stable-time grid for ``"heat"``, the
-    diffusion time for ``"heat_fixed"``, nothing for the rest."""
-    if weighting == "heat":
-        return {"times": default_times(step=time_step)}
-    if weighting == "heat_fixed":
-        return {"p": fixed_time}
-    return {}
-
-
-def settings_unused_by(weighting: str) -> dict[str, str]:
-    """The recipes' communication settings (as :func:`weighting_kwargs` reads them, and
-    ``delta``) that ``weighting`` leaves unused, each with the weighting that reads it."""
-    readers = {"delta": "heat", "time_step": "heat", "fixed_time": "heat_fixed"}
-    return {
-        name: f"only weighting {reader!r} reads it, not {weighting!r}"
-        for name, reader in readers.items()
-        if reader != weighting
-    }
 
 
 DEFAULT_IN_KEYS: tuple[NestedKey, NestedKey] = (
