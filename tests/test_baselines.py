@@ -394,3 +394,15 @@ def test_ippo_clip_epsilon_must_be_in_the_open_unit_interval(clip_epsilon):
 
     with pytest.raises(ValueError, match="clip_epsilon"):
         IPPOConfig(clip_epsilon=clip_epsilon).validate()
+
+
+@pytest.mark.parametrize("algorithm", ["cdc", "maddpg", "ippo", "ippo_heat_kernel"])
+def test_a_recipe_on_an_env_without_the_agents_group_names_what_is_missing(algorithm):
+    """A single-agent env raised a bare ``KeyError: 'agents'`` from inside the recipe."""
+    from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
+
+    from torchrl_cdc.algorithms import ALGORITHMS
+
+    spec = ALGORITHMS[algorithm]
+    with pytest.raises(ValueError, match=r"'agents' group .* has no \[\('agents', 'observation'\)"):
+        spec.recipe_cls(ContinuousActionVecMockEnv(), spec.config_cls())

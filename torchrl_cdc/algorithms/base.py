@@ -19,8 +19,9 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
 from torchrl.data.replay_buffers import RandomSampler
+from torchrl.envs import EnvBase
 
 from torchrl_cdc.keys import AGENTS, GROUP
 from torchrl_cdc.objectives.flags import broadcast_root_flags
@@ -35,6 +36,34 @@ TRANSITION_KEYS = (
     ("next", "done"),
     ("next", "terminated"),
 )
+
+
+@dataclass(frozen=True)
+class GroupSizes:
+    """What a recipe sizes its networks from: the ``"agents"`` group's specs."""
+
+    observation_dim: int
+    n_agents: int
+    action_dim: int
+    action_spec: TensorSpec
+
+    @classmethod
+    def of(cls, env: EnvBase) -> GroupSizes:
+        keys = (AGENTS.observation, AGENTS.action)
+        specs = (env.observation_spec, env.full_action_spec)
+        missing = [key for key, spec in zip(keys, specs) if key not in spec.keys(True, True)]
+        if missing:
+            raise ValueError(
+                f"the recipes act on the {GROUP!r} group of a multi-agent env (VMAS, or "
+                f"PettingZoo through torchrl_cdc.envs), and this env has no {missing}"
+            )
+        action_spec = env.full_action_spec[AGENTS.action]
+        return cls(
+            observation_dim=env.observation_spec[AGENTS.observation].shape[-1],
+            n_agents=action_spec.shape[-2],
+            action_dim=action_spec.shape[-1],
+            action_spec=action_spec,
+        )
 
 
 class NonFiniteLossError(FloatingPointError):

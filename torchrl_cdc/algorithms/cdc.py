@@ -21,14 +21,13 @@ from typing import Any, ClassVar
 import torch
 from torchrl.envs import EnvBase
 
-from torchrl_cdc.algorithms.base import OffPolicySchedule
+from torchrl_cdc.algorithms.base import GroupSizes, OffPolicySchedule
 from torchrl_cdc.algorithms.communication import CommunicationConfig
 from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticConfig,
     DeterministicActorCriticRecipe,
     make_ddpg_loss,
 )
-from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import CDCActor, MLPCentralCritic, RecurrentCentralCritic
 
 CRITICS = ("lstm", "mlp")
@@ -90,12 +89,10 @@ class CDCRecipe(DeterministicActorCriticRecipe):
     def __init__(self, env: EnvBase, config: CDCConfig, device: torch.device | str = "cpu") -> None:
         config.validate()
         device = torch.device(device)
-        observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
-        action_spec = env.full_action_spec[AGENTS.action]
-        n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
+        sizes = GroupSizes.of(env)
         actor = CDCActor(
-            observation_dim,
-            action_spec,
+            sizes.observation_dim,
+            sizes.action_spec,
             message_dim=config.message_dim,
             hidden_sizes=config.hidden_sizes,
             strength_hidden_sizes=config.strength_hidden_sizes,
@@ -106,15 +103,17 @@ class CDCRecipe(DeterministicActorCriticRecipe):
         ).to(device)
         if config.critic == "lstm":
             critic = RecurrentCentralCritic(
-                observation_dim,
-                action_dim,
+                sizes.observation_dim,
+                sizes.action_dim,
                 config.critic_hidden,
                 config.critic_head_sizes,
                 shuffle_agents=config.shuffle_agents,
                 input_encoder=config.critic_encoder,
             )
         else:
-            critic = MLPCentralCritic(observation_dim, action_dim, n_agents, config.hidden_sizes)
+            critic = MLPCentralCritic(
+                sizes.observation_dim, sizes.action_dim, sizes.n_agents, config.hidden_sizes
+            )
         self.critic = critic.to(device)
         loss = make_ddpg_loss(actor, self.critic, config)
-        super().__init__(actor, loss, action_spec, actor.is_discrete, config, device)
+        super().__init__(actor, loss, sizes.action_spec, actor.is_discrete, config, device)

@@ -21,7 +21,6 @@ from torchrl.data import (
     LazyTensorStorage,
     OneHot,
     TensorDictReplayBuffer,
-    TensorSpec,
 )
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import EnvBase
@@ -29,7 +28,7 @@ from torchrl.modules import MultiAgentMLP, OneHotCategorical, ProbabilisticActor
 from torchrl.objectives import ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss
 
-from torchrl_cdc.algorithms.base import Recipe, broadcast_group_flags, ensure_finite
+from torchrl_cdc.algorithms.base import GroupSizes, Recipe, broadcast_group_flags, ensure_finite
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules.policy_head import per_agent_bounds
 
@@ -93,13 +92,11 @@ class IPPORecipe(Recipe):
         config.validate()
         self.config = config
         self.device = torch.device(device)
-        observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
-        action_spec = env.full_action_spec[AGENTS.action]
-        n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
-        self.policy = self._make_policy(observation_dim, n_agents, action_dim, action_spec)
+        sizes = GroupSizes.of(env)
+        self.policy = self._make_policy(sizes)
         self.collector_policy = self.policy
         critic = TensorDictModule(
-            self.agent_mlp(observation_dim, n_agents, 1),
+            self.agent_mlp(sizes.observation_dim, sizes.n_agents, 1),
             in_keys=[AGENTS.observation],
             out_keys=[AGENTS("state_value")],
         )
@@ -108,16 +105,17 @@ class IPPORecipe(Recipe):
         self.frames_seen = 0
         self.updates_done = 0
 
-    def _make_policy(
-        self, observation_dim: int, n_agents: int, action_dim: int, action_spec: TensorSpec
-    ) -> ProbabilisticActor:
+    def _make_policy(self, sizes: GroupSizes) -> ProbabilisticActor:
         """A one-hot categorical on logits for discrete actions, else a ``TanhNormal`` bounded
         to the action spec; the network is :meth:`policy_backbone`'s."""
+        action_spec = sizes.action_spec
         discrete = isinstance(action_spec, OneHot)
         if not discrete and not isinstance(action_spec, Bounded):
             raise ValueError(f"IPPO supports Bounded or OneHot action specs, got {action_spec}")
         if discrete:
-            backbone = self.policy_backbone(observation_dim, n_agents, action_dim, [AGENTS.logits])
+            backbone = self.policy_backbone(
+                sizes.observation_dim, sizes.n_agents, sizes.action_dim, [AGENTS.logits]
+            )
             return ProbabilisticActor(
                 backbone,
                 in_keys={"logits": AGENTS.logits},
@@ -127,7 +125,10 @@ class IPPORecipe(Recipe):
             )
         low, high = per_agent_bounds(action_spec)
         backbone = self.policy_backbone(
-            observation_dim, n_agents, 2 * action_dim, [AGENTS("loc"), AGENTS("scale")]
+            sizes.observation_dim,
+            sizes.n_agents,
+            2 * sizes.action_dim,
+            [AGENTS("loc"), AGENTS("scale")],
         )
         return ProbabilisticActor(
             backbone,

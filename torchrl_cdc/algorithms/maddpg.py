@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 from torchrl.envs import EnvBase
 
+from torchrl_cdc.algorithms.base import GroupSizes
 from torchrl_cdc.algorithms.deterministic import (
     DeterministicActorCriticConfig,
     DeterministicActorCriticRecipe,
@@ -41,12 +42,12 @@ class MADDPGRecipe(DeterministicActorCriticRecipe):
     ) -> None:
         config.validate()
         device = torch.device(device)
-        observation_dim = env.observation_spec[AGENTS.observation].shape[-1]
-        action_spec = env.full_action_spec[AGENTS.action]
-        n_agents, action_dim = action_spec.shape[-2], action_spec.shape[-1]
+        sizes = GroupSizes.of(env)
         actor = PolicyHead(
-            observation_dim, action_spec, config.hidden_sizes, in_key=AGENTS.observation
+            sizes.observation_dim, sizes.action_spec, config.hidden_sizes, in_key=AGENTS.observation
         ).to(device)
-        critic = MLPCentralCritic(observation_dim, action_dim, n_agents, config.hidden_sizes)
+        critic = MLPCentralCritic(
+            sizes.observation_dim, sizes.action_dim, sizes.n_agents, config.hidden_sizes
+        )
         loss = make_ddpg_loss(actor, critic.to(device), config)
-        super().__init__(actor, loss, action_spec, actor.is_discrete, config, device)
+        super().__init__(actor, loss, sizes.action_spec, actor.is_discrete, config, device)
