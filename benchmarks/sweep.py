@@ -119,8 +119,11 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
                 f"--resume: {experiment_name(args)} was started with {shlex.join(saved)}, not "
                 f"{shlex.join(base_flags(args))}: resume it with the same settings"
             )
+    # With one sampled value of each searched flag, so that a searched flag the fixed ones
+    # leave unused (``--delta`` with ``-- --weighting mean``) fails here, not in every trial.
+    sampled = {name: domain.sample() for name, domain in search_space().items()}
     try:
-        _, train_config, _ = configs_from_flags(["cdc"], base_flags(args))
+        _, train_config, _ = configs_from_flags(["cdc"], [*base_flags(args), *flags_of(sampled)])
         train_config.validate()
     except ValueError as error:
         parser.error(f"flags for every trial: {error}")

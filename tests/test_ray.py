@@ -162,6 +162,8 @@ def test_a_four_trial_sweep_writes_its_best_command_line(tmp_path, local_ray):
         (["--", "--seed", "3"], "--seed after -- is set by sweep.py"),
         (["--", "--lr-actor=0.1"], "--lr-actor after -- is set by sweep.py"),
         (["--", "--num-envs", "0"], "num_envs must be positive"),
+        # The search samples --delta, which only the heat kernel reads.
+        (["--", "--weighting", "mean"], "--delta (only weighting 'heat' reads it"),
         (["--resume"], "--resume: no search cdc_formation_N4"),
     ],
 )
