@@ -297,3 +297,29 @@ def test_invalid_inputs_raise() -> None:
     td = make_td(c, s - 0.6)
     with pytest.raises(ValueError, match="non-negative"):
         HeatKernelAttention()(td)
+
+
+def test_a_weighting_checks_its_grid_once_and_its_strengths_in_one_sync(monkeypatch):
+    """Each check is a device sync: the grid's three were paid on every forward, and the
+    strengths' three separately."""
+    import torchrl_cdc.modules.heat_kernel as heat_kernel
+
+    checked, unchecked = MessageWeighting(), MessageWeighting(check_values=False)
+    c, s = messages(2), graph(2)
+    expected, _ = checked(c, s)
+    unchecked(c, s)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the grid was checked again")
+
+    monkeypatch.setattr(heat_kernel, "_as_times", refuse)
+    syncs = []
+    real_bool = torch.Tensor.__bool__
+    monkeypatch.setattr(torch.Tensor, "__bool__", lambda t: syncs.append(1) or real_bool(t))
+    message, _ = checked(c, s)
+    with_checks = len(syncs)
+    unchecked(c, s)
+    without_checks = len(syncs) - with_checks
+    monkeypatch.undo()
+    assert with_checks - without_checks == 1
+    torch.testing.assert_close(message, expected)

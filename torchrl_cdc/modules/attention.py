@@ -45,9 +45,9 @@ from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules.heat_kernel import (
     DEFAULT_DELTA,
     _as_times,
+    _stable_heat_kernel,
     check_strength,
     fixed_time_heat_kernel,
-    stable_heat_kernel,
 )
 
 __all__ = [
@@ -132,7 +132,7 @@ class MessageWeighting(nn.Module):
 
     def _weights(self, strength: Tensor, mask: Tensor | None) -> Tensor:
         if self.weighting == "heat":
-            return stable_heat_kernel(strength, times=self.times, delta=self.delta, mask=mask)
+            return _stable_heat_kernel(strength, self.times, self.delta, mask)
         if self.weighting == "heat_fixed":
             return fixed_time_heat_kernel(strength, self.p, mask=mask)
         present = self._present(strength, mask)
@@ -191,13 +191,22 @@ class MessageWeighting(nn.Module):
         if not self.check_values:
             return
         values = strength.detach()
-        if not bool(torch.isfinite(values).all()):
-            raise ValueError("strength contains NaN or Inf")
-        if bool((values < 0).any()):
-            raise ValueError("strength must be non-negative (connectivity weights in [0, 1])")
         scale = values.abs().amax(dim=(-2, -1), keepdim=True)
-        if bool(((values - values.mT).abs() > _SYMMETRY_RTOL * scale).any()):
-            raise ValueError("strength must be symmetric: S_uv == S_vu")
+        problems = torch.stack(
+            [
+                ~torch.isfinite(values).all(),
+                (values < 0).any(),
+                ((values - values.mT).abs() > _SYMMETRY_RTOL * scale).any(),
+            ]
+        )
+        # One device sync per forward; which check failed is looked up only when one did.
+        if not bool(problems.any()):
+            return
+        if problems[0]:
+            raise ValueError("strength contains NaN or Inf")
+        if problems[1]:
+            raise ValueError("strength must be non-negative (connectivity weights in [0, 1])")
+        raise ValueError("strength must be symmetric: S_uv == S_vu")
 
     @staticmethod
     def _check_messages(messages: Tensor, strength: Tensor) -> None:

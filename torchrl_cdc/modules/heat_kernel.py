@@ -504,9 +504,17 @@ def stable_heat_kernel(
     check_strength(strength, mask)
     if not delta > 0:
         raise ValueError(f"delta must be positive, got {delta}")
-    grid = _as_times(times, strength.device)
+    return _stable_heat_kernel(strength, _as_times(times, strength.device), float(delta), mask)
+
+
+def _stable_heat_kernel(
+    strength: Tensor, grid: Tensor, delta: float, mask: Tensor | None
+) -> Tensor:
+    """:func:`stable_heat_kernel` on a checked float64 ``grid`` and ``delta``: checking a grid
+    costs device syncs, which a module that checked its own once need not pay per call."""
+    grid = grid.to(strength.device)
     s = _prepare_strength(strength, mask)
-    evals, evecs, index, value = _stable_selection(s, grid, float(delta), mask)
+    evals, evecs, index, value = _stable_selection(s, grid, delta, mask)
     selected = index >= 0
     p_hat = grid[index.clamp_min(0)]
     heat = _HeatAtTimes.apply(s, evals, evecs, p_hat, value)
