@@ -43,7 +43,6 @@ import json
 import os
 import shlex
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -63,6 +62,8 @@ from common import (
 
 from torchrl_cdc.training.checkpoint import save_policy
 from torchrl_cdc.training.cli import positive_int
+from torchrl_cdc.training.run_lock import RunClaimed
+from torchrl_cdc.training.run_lock import claim as claim_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 # Written into a run that continues a shorter one (``--extend``), naming that run.
@@ -263,10 +264,6 @@ def recorded() -> set[str]:
     return {record["run"] for record in load_records()}
 
 
-class RunClaimed(RuntimeError):
-    """Another live process is training this run."""
-
-
 class TrainerKilled(RuntimeError):
     """The trainer was killed by a signal (the OOM killer, say): worth a retry, which resumes."""
 
@@ -277,33 +274,10 @@ class FlagsDiffer(ValueError):
 
 @contextmanager
 def claim(runs_dir: Path, name: str) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on ``runs_dir/<name>.lock`` while training ``name``; raise
-    :class:`RunClaimed` if a live process holds it. The file names its holder for that message."""
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    lock = runs_dir / f"{name}.lock"
-    while True:
-        descriptor = os.open(lock, os.O_CREAT | os.O_RDWR)
-        try:
-            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(descriptor)
-            holder = lock.read_text().strip() if lock.exists() else ""
-            raise RunClaimed(f"{name} is being trained by {holder or 'another process'}") from None
-        try:
-            current = os.stat(lock).st_ino == os.fstat(descriptor).st_ino
-        except FileNotFoundError:
-            current = False
-        if current:
-            break
-        # The holder we waited on removed the file on release: lock the one that is there now.
-        os.close(descriptor)
-    try:
-        os.ftruncate(descriptor, 0)
-        os.write(descriptor, f"{socket.gethostname()} (pid {os.getpid()})".encode())
+    """Hold :func:`~torchrl_cdc.training.run_lock.claim` on ``runs_dir/<name>.lock`` while
+    training ``name``."""
+    with claim_lock(runs_dir / f"{name}.lock", name):
         yield
-    finally:
-        lock.unlink(missing_ok=True)
-        os.close(descriptor)
 
 
 def run_one(

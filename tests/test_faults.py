@@ -7,6 +7,7 @@ import json
 import math
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -111,6 +112,78 @@ def test_resume_drops_what_was_logged_after_the_checkpoint(tmp_path):
     assert "999999" not in (out / "curves.csv").read_text()
     assert "999999" not in scalar.read_text()
     assert_logs_increase_in_frames(out)
+
+
+@pytest.mark.parametrize(
+    "change, named",
+    [
+        ({"train": {"seed": 7}}, "seed (0 in config.json, 7 given)"),
+        ({"train": {"eval_every": 700}}, "eval_every"),
+        ({"algorithm_config": {"gamma": 0.5}}, "gamma (0.95 in config.json, 0.5 given)"),
+        ({"algorithm": "maddpg"}, "is a cdc run, not maddpg"),
+    ],
+)
+def test_a_resume_from_python_refuses_settings_its_config_json_does_not_record(
+    tmp_path, change, named
+):
+    """Only the CLI rebuilt the configs from config.json: a Trainer given other settings went
+    on as another experiment, with config.json still recording the first."""
+    from dataclasses import replace
+
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "2000"))
+    (out / "eval.json").unlink()  # an unfinished run, as a kill would leave it
+    recorded = (out / "config.json").read_text()
+    algorithm, train_config, algo_config, _ = cli.load_run_configs(out)
+    train_config = replace(train_config, **change.get("train", {}))
+    algo_config = replace(algo_config, **change.get("algorithm_config", {}))
+    spec = cli.ALGORITHMS["cdc"]
+    with pytest.raises(ValueError, match=re.escape(named)):
+        Trainer(
+            train_config,
+            lambda env: spec.recipe_cls(env, algo_config),
+            out,
+            algorithm=change.get("algorithm", algorithm),
+            algorithm_config=algo_config.to_dict(),
+            resume=True,
+        )
+    assert (out / "config.json").read_text() == recorded
+    # The budget and the device may change, as on the command line.
+    train_config, algo_config = cli.load_run_configs(out)[1:3]
+    trainer = Trainer(
+        replace(train_config, frames=5_000),
+        lambda env: spec.recipe_cls(env, algo_config),
+        out,
+        algorithm=algorithm,
+        algorithm_config=algo_config.to_dict(),
+        resume=True,
+    )
+    assert trainer.config.frames == 5_000
+
+
+def test_a_run_being_trained_refuses_a_second_trainer_before_it_writes(tmp_path, capsys):
+    """A hand-started --resume beside a live run truncated its logs and interleaved its
+    checkpoints; now the folder is claimed while a trainer trains it."""
+    from torchrl_cdc.training.run_lock import RunClaimed, claim
+
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "2000"))
+    (out / "eval.json").unlink()
+    before = {path: path.read_bytes() for path in out.rglob("*") if path.is_file()}
+    with claim(out / "training.lock", "the live run"):
+        with pytest.raises(SystemExit):
+            cli.main(["cdc"], "test", ["--resume", str(out)])
+        assert "is being trained by" in capsys.readouterr().err
+    after = {path: path.read_bytes() for path in out.rglob("*") if path.is_file()}
+    assert after == before
+    trainer = resume_trainer(out)  # and a claim taken after a trainer was built stops train()
+    with claim(out / "training.lock", "the live run"):
+        with pytest.raises(RunClaimed, match="being trained by"):
+            trainer.train()
+    del trainer
+    report = cli.main(["cdc"], "test", ["--resume", str(out)])  # released: it trains
+    assert report["frames"] == 4_000
+    assert not (out / "training.lock").exists()
 
 
 def test_a_resumed_replay_buffer_has_the_same_contents_in_the_same_order(tmp_path):

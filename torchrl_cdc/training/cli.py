@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_cdc.algorithms import ALGORITHMS, NonFiniteLossError
-from torchrl_cdc.training.config import TrainConfig
+from torchrl_cdc.training.config import RESUME_OVERRIDES, TrainConfig
 from torchrl_cdc.training.run_loader import load_run_configs
+from torchrl_cdc.training.run_lock import RunClaimed
 from torchrl_cdc.training.trainer import Trainer
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -44,10 +45,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 _SKIPPED = {"scenario_kwargs"}
-# What ``--resume`` may change: a longer budget, the device and where the run reports (the
-# first two are noted in config.json). Anything else would silently make the resumed run a
-# different experiment from the one its config.json records.
-RESUME_OVERRIDES = ("frames", "device", "logger", "wandb_project", "progress_bar")
 
 
 def output_file(suffix: str):
@@ -226,10 +223,18 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
     command = shlex.join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
     try:
         trainer = _trainer(args, algorithms, command)
-    except (ValueError, FileExistsError, FileNotFoundError, NotADirectoryError) as error:
+    except (
+        ValueError,
+        FileExistsError,
+        FileNotFoundError,
+        NotADirectoryError,
+        RunClaimed,
+    ) as error:
         parser.error(str(error))
     try:
         report = trainer.train()
+    except RunClaimed as error:
+        parser.error(str(error))
     except NonFiniteLossError as error:
         parser.exit(1, f"{parser.prog}: error: {error}\n")
     except KeyboardInterrupt:

@@ -47,6 +47,12 @@ def usable_device(device: str | torch.device) -> torch.device:
     return resolved
 
 
+# What a resume may change: the budget, the device and where the run reports (the first two
+# are noted in config.json). Anything else would silently make the resumed run a different
+# experiment from the one its config.json records.
+RESUME_OVERRIDES = ("frames", "device", "logger", "wandb_project", "progress_bar")
+
+
 @dataclass
 class TrainConfig:
     """What to train on, for how long, and where to write it.

@@ -14,7 +14,9 @@ Outputs in the run directory:
 
 Resume (``Trainer(..., resume=True)``) restores networks, targets, optimisers, exploration
 state, the replay buffer, the frame count and the RNG states, and stops at the same frame
-budget. Episodes in flight when the run was killed are not restored: the envs restart. What
+budget; it takes the configuration config.json records (other settings than
+``RESUME_OVERRIDES`` are refused). While a trainer trains, its folder is claimed
+(``training.lock``, see :mod:`~torchrl_cdc.training.run_lock`): a second trainer is refused. Episodes in flight when the run was killed are not restored: the envs restart. What
 the killed process logged after its checkpoint is dropped (``loggers.truncate_logs``), so the
 curves stay increasing in frames. A run killed before its first checkpoint starts again.
 Ctrl-C takes effect at the end of the batch, where ``last.pt`` is saved; ``best.pt`` changes
@@ -49,7 +51,7 @@ from torchrl.envs import EnvBase
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_cdc.algorithms.base import NonFiniteLossError, OffPolicyRecipe, Recipe
-from torchrl_cdc.envs import PRIMARY_METRIC, evaluate
+from torchrl_cdc.envs import PRIMARY_METRIC, evaluate, task_of
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.buffer_io import (
     load_legacy_replay_buffer,
@@ -64,7 +66,12 @@ from torchrl_cdc.training.checkpoint import (
     save_json,
     set_rng_state,
 )
-from torchrl_cdc.training.config import TrainConfig, update_autocast, usable_device
+from torchrl_cdc.training.config import (
+    RESUME_OVERRIDES,
+    TrainConfig,
+    update_autocast,
+    usable_device,
+)
 from torchrl_cdc.training.loggers import (
     CurveWriter,
     check_logger_available,
@@ -72,6 +79,7 @@ from torchrl_cdc.training.loggers import (
     truncate_logs,
 )
 from torchrl_cdc.training.plotting import plot_learning_curve
+from torchrl_cdc.training.run_lock import claim
 
 RecipeFactory = Callable[[EnvBase], Recipe]
 # TorchRL logs every storage initialisation at INFO, which floods the progress bar.
@@ -82,6 +90,8 @@ logging.getLogger("torchrl").setLevel(logging.WARNING)
 _LEGACY_BUFFER = "replay_buffer.pt"
 # A new best policy waits here until the last.pt that counts it is written (see _save).
 _PENDING_BEST = "best.pt.pending"
+# Held while a process trains the run (``run_lock.claim``), removed when it stops.
+_LOCK = "training.lock"
 
 # What a run writes into its folder; a new run refuses a folder holding any of them.
 _RUN_FILES = (
@@ -153,6 +163,7 @@ class Trainer:
         except ValueError as error:
             again = f"--resume {self.out_dir} --device cpu" if resume else "--device cpu"
             raise ValueError(f"{error}; {again} trains on the CPU instead") from None
+        requested_resume = resume
         self.resume = resume = self._check_out_dir(resume)
 
         torch.manual_seed(config.seed)
@@ -172,7 +183,18 @@ class Trainer:
         # settings leave no folders.
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         self.config = config = config.with_recipe_defaults(self.recipe.train_defaults)
-        self.primary_metric = PRIMARY_METRIC.get(config.scenario, "reward")
+        self.primary_metric = PRIMARY_METRIC[task_of(config.scenario)]
+        if requested_resume:
+            self._refuse_another_experiment()
+        with self._claimed():  # refused here, before anything is written, if a run is live
+            pass
+        if requested_resume and not resume:
+            print(
+                f"--resume: {self.out_dir} was stopped before its first checkpoint; "
+                "training it from the start with its saved configuration"
+            )
+            truncate_logs(self.out_dir, 0)
+            (self.checkpoint_dir / _PENDING_BEST).unlink(missing_ok=True)
 
         self.frames_done = 0
         self.best_eval_reward = -math.inf
@@ -228,13 +250,36 @@ class Trainer:
                 "from the start would replace best.pt); evaluate its best policy with "
                 "examples/evaluate.py, or train a new run with another --out"
             )
-        print(
-            f"--resume: {self.out_dir} was stopped before its first checkpoint; "
-            "training it from the start with its saved configuration"
-        )
-        truncate_logs(self.out_dir, 0)
-        (self.checkpoint_dir / _PENDING_BEST).unlink(missing_ok=True)
         return False
+
+    def _refuse_another_experiment(self) -> None:
+        """A resume continues the experiment its config.json records: only the settings of
+        ``RESUME_OVERRIDES`` may differ (the CLI builds its configs from that file; a caller of
+        this class could pass anything, and the run would go on as another experiment that
+        config.json does not describe)."""
+        saved = json.loads((self.out_dir / "config.json").read_text())
+        if saved.get("algorithm") != self.algorithm:
+            raise ValueError(
+                f"--resume: {self.out_dir} is a {saved.get('algorithm')} run, not {self.algorithm}"
+            )
+        given = {"train": self.config.to_dict(), "algorithm_config": self.algorithm_config}
+        differ = []
+        for part, values in json.loads(json.dumps(given, default=str)).items():
+            for name, value in values.items():
+                recorded = saved[part].get(name, value)  # a field added since keeps its default
+                if name not in RESUME_OVERRIDES and recorded != value:
+                    differ.append(f"{name} ({recorded!r} in config.json, {value!r} given)")
+        if differ:
+            raise ValueError(
+                f"--resume: {self.out_dir} continues with the configuration its config.json "
+                f"records, which may change only {', '.join(RESUME_OVERRIDES)}; these differ: "
+                + "; ".join(differ)
+            )
+
+    @contextmanager
+    def _claimed(self) -> Iterator[None]:
+        with claim(self.out_dir / _LOCK, str(self.out_dir)):
+            yield
 
     def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
         return self.config.env_factory(num_envs, seed)
@@ -283,6 +328,10 @@ class Trainer:
 
     # ------------------------------------------------------------------ loop
     def train(self) -> dict[str, Any]:
+        with self._claimed():
+            return self._train()
+
+    def _train(self) -> dict[str, Any]:
         remaining = self.config.frames - self.frames_done
         if remaining > 0:
             self._collect_and_learn(remaining)
