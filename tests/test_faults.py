@@ -236,6 +236,47 @@ def test_a_damaged_checkpoint_gives_a_clear_error(tmp_path, capsys, damage):
     assert "truncated or corrupted" in capsys.readouterr().err
 
 
+def test_an_intact_file_the_safe_loader_refuses_is_not_called_damaged(tmp_path):
+    """Every refusal read "truncated or corrupted ... damaged after it was saved", and cut off
+    the line naming the refused object: a user could delete a good file on that advice."""
+    from torchrl_cdc.training.checkpoint import CorruptCheckpointError
+
+    path = tmp_path / "other_tool.pt"
+    torch.save({"state": np.ones(3)}, path)
+    with pytest.raises(CorruptCheckpointError) as error:
+        load_checkpoint(path)
+    assert "not a checkpoint of this package" in str(error.value)
+    assert "Unsupported global" in str(error.value) and "numpy" in str(error.value)
+    assert "damaged" not in str(error.value)
+
+
+def test_a_failed_write_keeps_the_previous_file_and_leaves_no_partial_one(tmp_path):
+    from torchrl_cdc.training.checkpoint import replaced_atomically, save_checkpoint
+
+    path = tmp_path / "last.pt"
+    save_checkpoint(path, {"frames_done": 1})
+    with pytest.raises(OSError, match="No space left"):
+        with replaced_atomically(path) as tmp:
+            tmp.write_bytes(b"half a checkpoint")
+            raise OSError(28, "No space left on device")
+    assert load_checkpoint(path) == {"frames_done": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["last.pt"]
+
+
+def test_a_process_that_never_used_cuda_saves_no_cuda_generator_state(monkeypatch):
+    """Reading the CUDA generators initialises CUDA: a CPU run on a GPU machine took a GPU
+    context at its first checkpoint, or failed where another job held the GPU."""
+    from torchrl_cdc.training.checkpoint import rng_state
+
+    def initialise(*args, **kwargs):
+        raise RuntimeError("CUDA-capable device(s) is/are busy or unavailable")
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: False)
+    monkeypatch.setattr(torch.cuda, "get_rng_state_all", initialise)
+    assert "cuda" not in rng_state()
+
+
 def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     original_forward = CDCLoss.forward

@@ -34,7 +34,10 @@ def rng_state() -> dict[str, Any]:
         },
         "python": {"version": version, "internal": list(internal), "gauss": gauss},
     }
-    if torch.cuda.is_available():
+    # Only once this process uses CUDA: reading its generators initialises CUDA (a context on
+    # the GPU for a CPU run on a GPU machine, an error where another job holds the GPU), and a
+    # process that never used it has drawn nothing from them.
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
 
@@ -73,8 +76,16 @@ def replaced_atomically(path: str | os.PathLike) -> Iterator[Path]:
     process killed mid-write leaves the previous version."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    yield tmp
-    os.replace(tmp, path)
+    try:
+        yield tmp
+        # On disk before the rename, so that a machine that goes down just after it leaves
+        # the new file whole rather than a renamed empty one.
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a failed write (a full disk) leaves no partial file
+        raise
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
@@ -124,12 +135,26 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
-    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, ValueError) as error:
+    except pickle.UnpicklingError as error:
+        refused = [line for line in str(error).splitlines() if "Unsupported global" in line]
+        if not refused:
+            raise _damaged(path, error) from error
+        # An intact file holding objects the safe loader does not take (another tool's
+        # checkpoint, say): torch's message names them.
         raise CorruptCheckpointError(
-            f"{path} is truncated or corrupted and cannot be loaded ({type(error).__name__}: "
-            f"{str(error).splitlines()[0] if str(error) else 'no detail'}). Checkpoints are "
-            "written atomically, so this file was damaged after it was saved"
+            f"{path} is not a checkpoint of this package: it holds objects that loading with "
+            f"weights_only=True refuses ({refused[0].strip()}); the file itself is readable"
         ) from error
+    except (RuntimeError, EOFError, OSError, ValueError) as error:
+        raise _damaged(path, error) from error
     if not isinstance(state, dict):
         raise CorruptCheckpointError(f"{path} holds a {type(state).__name__}, not a checkpoint")
     return state
+
+
+def _damaged(path: Path, error: BaseException) -> CorruptCheckpointError:
+    return CorruptCheckpointError(
+        f"{path} is truncated or corrupted and cannot be loaded ({type(error).__name__}: "
+        f"{str(error).splitlines()[0] if str(error) else 'no detail'}). Checkpoints are "
+        "written atomically, so this file was damaged after it was saved"
+    )
