@@ -16,9 +16,10 @@ Resume (``Trainer(..., resume=True)``) restores networks, targets, optimisers, e
 state, the replay buffer, the frame count and the RNG states, and stops at the same frame
 budget; it takes the configuration config.json records (other settings than
 ``RESUME_OVERRIDES`` are refused). While a trainer trains, its folder is claimed
-(``training.lock``, see :mod:`~torchrl_cdc.training.run_lock`): a second trainer is refused. Episodes in flight when the run was killed are not restored: the envs restart. What
-the killed process logged after its checkpoint is dropped (``loggers.truncate_logs``), so the
-curves stay increasing in frames. A run killed before its first checkpoint starts again.
+(``training.lock``, see :mod:`~torchrl_cdc.training.run_lock`): a second trainer is refused.
+Episodes in flight when the run was killed are not restored: the envs restart. What the killed
+process logged after its checkpoint is dropped (``loggers.truncate_logs``), so the curves stay
+increasing in frames. A run killed before its first checkpoint starts again.
 Ctrl-C takes effect at the end of the batch, where ``last.pt`` is saved; ``best.pt`` changes
 only together with the ``last.pt`` that counts it (through ``best.pt.pending``).
 
