@@ -424,6 +424,27 @@ def test_scenario_kwargs_accept_json_and_python_literals(text, value):
     assert parsed == value and type(parsed) is type(value)
 
 
+@pytest.mark.parametrize(
+    "kwarg, flag",
+    [("max_steps=10", "--max-steps"), ("seed=3", "--seed"), ("n_agents=3", "--n-agents")],
+)
+def test_a_scenario_kwarg_that_is_a_run_setting_names_its_flag(tmp_path, capsys, kwarg, flag):
+    """They clashed inside make_env's call: a bare TypeError traceback."""
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["cdc"], "test", tiny(out, "--scenario-kwarg", kwarg))
+    assert exit_info.value.code == 2
+    assert f"settings of the run, not of the task: set them with {flag}" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_the_action_mode_has_one_flag(capsys):
+    """--[no-]continuous-actions set the field --actions sets, and --actions won silently."""
+    with pytest.raises(SystemExit):
+        cli.build_parser(["cdc"], "").parse_args(["--actions", "discrete", "--continuous-actions"])
+    assert "unrecognized arguments: --continuous-actions" in capsys.readouterr().err
+
+
 def test_code_version_is_dirty_for_changed_code_but_not_for_new_results(tmp_path):
     import subprocess
 

@@ -44,7 +44,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "progress_bar": False,
     },
 }
-_SKIPPED = {"scenario_kwargs"}
+# Set by their own flags: --scenario-kwarg KEY=VALUE, and --actions {continuous,discrete}
+# (a --[no-]continuous-actions beside it could contradict it).
+_SKIPPED = {"scenario_kwargs", "continuous_actions"}
 
 
 def output_file(suffix: str):

@@ -47,6 +47,10 @@ def usable_device(device: str | torch.device) -> torch.device:
     return resolved
 
 
+# What env_factory passes make_env itself: a task option of the same name would clash.
+_RUN_SETTINGS_OF_THE_ENV = frozenset(
+    {"n_agents", "num_envs", "seed", "device", "continuous_actions", "max_steps"}
+)
 # What a resume may change: the budget, the device and where the run reports (the first two
 # are noted in config.json). Anything else would silently make the resumed run a different
 # experiment from the one its config.json records.
@@ -139,6 +143,13 @@ class TrainConfig:
 
     def validate(self) -> None:
         _parse_device(self.device)  # the name only: a CUDA run's config is read on CPUs too
+        reserved = sorted(set(self.scenario_kwargs) & _RUN_SETTINGS_OF_THE_ENV)
+        if reserved:
+            flags = ", ".join(f"--{name.replace('_', '-')}" for name in reserved)
+            raise ValueError(
+                f"scenario_kwargs {reserved} are settings of the run, not of the task: set them "
+                f"with {flags}"
+            )
         positive = ("n_agents", "frames", "num_envs", "steps_per_batch", "eval_every")
         for name in positive:
             if getattr(self, name) is not None and getattr(self, name) <= 0:
