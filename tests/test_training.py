@@ -786,30 +786,56 @@ def test_a_new_best_belongs_to_the_last_pt_that_counts_it(tmp_path, monkeypatch,
     assert not (out / "checkpoints" / "best.pt.pending").exists()
 
 
-def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(tmp_path, monkeypatch, capsys):
-    """The first Ctrl-C lets the batch finish (a state saved mid-update would resume into
-    another run); the saved frame count is a whole number of batches."""
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_stops_at_the_end_of_the_batch_and_saves_it(
+    tmp_path, monkeypatch, capsys, signal_name
+):
+    """The first Ctrl-C (or a scheduler's SIGTERM, which killed the run at once and lost up to
+    5 minutes) lets the batch finish (a state saved mid-update would resume into another run);
+    the saved frame count is a whole number of batches."""
     import signal
 
     from torchrl_cdc.algorithms.cdc import CDCRecipe
 
+    signum = getattr(signal, signal_name)
     original_learn = CDCRecipe.learn
 
     def interrupted_learn(self, batch):
         info = original_learn(self, batch)
         if self.frames_seen >= 1_500:  # after the update, before the trainer counts its frames
-            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signum)
         return info
 
     monkeypatch.setattr(CDCRecipe, "learn", interrupted_learn)
-    handler_before = signal.getsignal(signal.SIGINT)
+    handler_before = signal.getsignal(signum)
     out = tmp_path / "run"
     with pytest.raises(SystemExit, match="^130$"):
         cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
-    assert f"stopped; continue with --resume {out}" in capsys.readouterr().err
+    output = capsys.readouterr()
+    assert f"{signal_name}: stopping after this batch" in output.out
+    assert f"stopped; continue with --resume {out}" in output.err
     last = load_checkpoint(out / "checkpoints" / "last.pt")
     assert last["frames_done"] == last["recipe"]["counters"]["frames_seen"] >= 1_500
-    assert signal.getsignal(signal.SIGINT) is handler_before
+    assert signal.getsignal(signum) is handler_before
+
+
+def test_on_eval_sees_an_evaluation_its_checkpoint_already_holds(tmp_path):
+    """A scheduler that stops a run in on_eval lost that evaluation: last.pt was saved after
+    the hook, and the new best stayed pending."""
+    seen = []
+
+    def stop_at_first_eval(frames, metrics):
+        last = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+        seen.append((frames, last["frames_done"], last["best_frames"]))
+        raise KeyboardInterrupt  # what a stopping scheduler does to the trainer
+
+    trainer = cli.trainer_from_flags(
+        ["cdc"], tiny(tmp_path / "run", "--eval-every", "1000"), on_eval=stop_at_first_eval
+    )
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train()
+    assert seen == [(1_000, 1_000, 1_000)]
+    assert (tmp_path / "run" / "checkpoints" / "best.pt").is_file()
 
 
 def test_a_run_that_ignores_ctrl_c_keeps_ignoring_it(tmp_path, monkeypatch):

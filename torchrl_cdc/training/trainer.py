@@ -146,8 +146,9 @@ class Trainer:
         command: str = "",
         on_eval: Callable[[int, dict[str, dict[str, float]]], None] | None = None,
     ) -> None:
-        """``on_eval(frames, metrics)`` is called after every periodic evaluation (a
-        hyperparameter search reports them to its scheduler, which may stop the run there)."""
+        """``on_eval(frames, metrics)`` is called after every periodic evaluation, once its
+        ``last.pt`` is saved (a hyperparameter search reports them to its scheduler, which may
+        stop the run there)."""
         config.validate()
         self.on_eval = on_eval
         # Taken once, when this process has loaded the code: the checkout may move on (a commit,
@@ -397,35 +398,39 @@ class Trainer:
 
     @contextmanager
     def _stop_at_batch_end(self) -> Iterator[threading.Event]:
-        """Ctrl-C stops the run at the end of the current batch, after saving ``last.pt``; a
-        second Ctrl-C stops at once, leaving the last checkpoint as it was (a state saved in
-        the middle of an update would resume into another run)."""
+        """Ctrl-C (SIGINT) or SIGTERM (a scheduler's stop: SLURM, Kubernetes, ``timeout``)
+        stops the run at the end of the current batch, after saving ``last.pt``; a second one
+        stops at once, leaving the last checkpoint as it was (a state saved in the middle of an
+        update would resume into another run)."""
         stop = threading.Event()
         if threading.current_thread() is not threading.main_thread():
             yield stop  # signal handlers can only be installed from the main thread
             return
-        previous = signal.getsignal(signal.SIGINT)
-        if previous == signal.SIG_IGN:
-            # Started in the background (``cmd &`` in a script, nohup): the shell shields the run
-            # from the terminal's Ctrl-C, and so does the trainer.
-            yield stop
-            return
+        # Started in the background (``cmd &`` in a script, nohup), a run ignores SIGINT as the
+        # shell made it: the shell shields it from the terminal's Ctrl-C, and so does the trainer.
+        previous = {
+            signum: signal.getsignal(signum)
+            for signum in (signal.SIGINT, signal.SIGTERM)
+            if signal.getsignal(signum) != signal.SIG_IGN
+        }
 
         def request_stop(signum, frame) -> None:
             if stop.is_set():
                 raise KeyboardInterrupt
             stop.set()
             print(
-                f"\nstopping after this batch and saving {self.checkpoint_dir / 'last.pt'} "
-                "(Ctrl-C again to stop now without saving)",
+                f"\n{signal.Signals(signum).name}: stopping after this batch and saving "
+                f"{self.checkpoint_dir / 'last.pt'} (again to stop now without saving)",
                 flush=True,
             )
 
-        signal.signal(signal.SIGINT, request_stop)
+        for signum in previous:
+            signal.signal(signum, request_stop)
         try:
             yield stop
         finally:
-            signal.signal(signal.SIGINT, previous)
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
 
     def _progress_bar(self):
         if not self.config.progress_bar:
@@ -471,10 +476,14 @@ class Trainer:
         """Evaluate and save ``last.pt`` when an evaluation is due (then return True), else save
         ``last.pt`` when the last save is older than ``checkpoint_every_seconds``."""
         if self.frames_done >= self.next_eval:
-            self._periodic_eval()
+            metrics = self._periodic_eval()
             while self.next_eval <= self.frames_done:
                 self.next_eval += self.config.eval_every
             self._save("last.pt")
+            # After the save: a scheduler that stops the run here keeps this evaluation's
+            # state and its best policy (still pending until that last.pt).
+            if self.on_eval is not None:
+                self.on_eval(self.frames_done, metrics)
             return True
         if time.monotonic() - self._last_save > self.config.checkpoint_every_seconds:
             self._save("last.pt")
@@ -498,8 +507,6 @@ class Trainer:
         if math.isfinite(reward) and reward > self.best_eval_reward:
             self.best_eval_reward, self.best_frames = reward, self.frames_done
             self._save(_PENDING_BEST, with_buffer=False)
-        if self.on_eval is not None:
-            self.on_eval(self.frames_done, metrics)
         return metrics
 
     def _log(self, row: dict[str, Any]) -> None:
