@@ -277,6 +277,21 @@ def test_a_process_that_never_used_cuda_saves_no_cuda_generator_state(monkeypatc
     assert "cuda" not in rng_state()
 
 
+def test_resume_from_a_policy_only_last_pt_says_what_it_is(tmp_path, capsys):
+    """A policy file copied into place as last.pt gave a KeyError: 'recipe' traceback."""
+    from torchrl_cdc.training.checkpoint import save_policy
+
+    out = tmp_path / "run"
+    cli.main(["cdc"], "test", tiny(out, "--frames", "1500", "--eval-every", "1000"))
+    (out / "eval.json").unlink()
+    last = out / "checkpoints" / "last.pt"
+    save_policy(out / "checkpoints" / "best.pt", last)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["cdc"], "test", ["--resume", str(out)])
+    assert exit_info.value.code == 2
+    assert "is not a training checkpoint (it has no best_eval_reward" in capsys.readouterr().err
+
+
 def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     original_forward = CDCLoss.forward

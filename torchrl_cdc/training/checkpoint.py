@@ -125,6 +125,12 @@ def eval_policy_name(frames: int) -> str:
     return f"policy_{frames:010d}.pt"
 
 
+def one_line(error: Exception, limit: int = 300) -> str:
+    """``load_state_dict``'s message (a key per line) on one line, cut to ``limit`` characters."""
+    text = " ".join(str(error).split())
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
 class CorruptCheckpointError(ValueError):
     """A checkpoint file exists but cannot be read (truncated, overwritten, not a checkpoint)."""
 

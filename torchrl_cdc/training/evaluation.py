@@ -7,8 +7,8 @@ from typing import Any
 
 import torch
 
+from torchrl_cdc.algorithms.base import GroupSizes
 from torchrl_cdc.envs import evaluate
-from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.run_loader import load_run, make_run_env
 
 
@@ -39,7 +39,7 @@ def evaluate_run(
         "algorithm": loaded.algorithm,
         "scenario": train_config.scenario,
         "trained_n_agents": train_config.n_agents,
-        "n_agents": env.full_action_spec[AGENTS.action].shape[-2],
+        "n_agents": GroupSizes.of(env).n_agents,
         "episodes": episodes,
         "checkpoint": loaded.checkpoint.name,
         "checkpoint_frames": loaded.checkpoint_frames,

@@ -20,11 +20,10 @@ import torch
 from torchrl.envs import EnvBase
 
 from torchrl_cdc.algorithms import ALGORITHMS
-from torchrl_cdc.algorithms.base import Recipe
+from torchrl_cdc.algorithms.base import GroupSizes, Recipe
 from torchrl_cdc.envs import scenario_name, task_of
-from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.buffer_io import restore_replay_buffer
-from torchrl_cdc.training.checkpoint import load_checkpoint
+from torchrl_cdc.training.checkpoint import load_checkpoint, one_line
 from torchrl_cdc.training.config import TrainConfig, usable_device
 
 
@@ -110,12 +109,6 @@ def _check_task(run_dir: Path, train_config: TrainConfig, env: EnvBase) -> None:
         raise ValueError(f"{run_dir} was trained on {run_task}; it cannot act in a {env_task} env")
 
 
-def _brief(error: Exception, limit: int = 300) -> str:
-    """``load_state_dict``'s message (a key per line) on one line, cut to ``limit`` characters."""
-    text = " ".join(str(error).split())
-    return text if len(text) <= limit else text[: limit - 1] + "…"
-
-
 def load_run(
     run_dir: str | Path,
     env: EnvBase,
@@ -160,7 +153,7 @@ def load_run(
         )
     # The env is checked before the checkpoint is read and the recipe built.
     _check_task(run_dir, train_config, env)
-    n_agents = env.full_action_spec[AGENTS.action].shape[-2]
+    n_agents = GroupSizes.of(env).n_agents
     other_size = n_agents != train_config.n_agents
     if with_recipe and other_size:
         raise ValueError(
@@ -190,14 +183,14 @@ def load_run(
         try:
             recipe.load_state_dict(state["recipe"])
         except RuntimeError as error:
-            raise ValueError(f"{mismatch}: {_brief(error)}") from None
+            raise ValueError(f"{mismatch}: {one_line(error)}") from None
         if with_replay_buffer and state.get("replay_buffer"):
             restore_replay_buffer(recipe.replay_buffer, state["replay_buffer"])
     try:
         recipe.policy.load_state_dict(state["policy"])
     except RuntimeError as error:
         if n_agents == train_config.n_agents:
-            raise ValueError(f"{mismatch}: {_brief(error)}") from None
+            raise ValueError(f"{mismatch}: {one_line(error)}") from None
         raise ValueError(
             f"{run_dir}'s policy (trained with {train_config.n_agents} agents) does not fit "
             f"{n_agents} agents on {train_config.scenario}: the task's observation size changes "

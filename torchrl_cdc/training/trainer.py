@@ -62,6 +62,7 @@ from torchrl_cdc.training.buffer_io import (
 from torchrl_cdc.training.checkpoint import (
     eval_policy_name,
     load_checkpoint,
+    one_line,
     rng_state,
     save_checkpoint,
     save_json,
@@ -93,6 +94,10 @@ _LEGACY_BUFFER = "replay_buffer.pt"
 _PENDING_BEST = "best.pt.pending"
 # Held while a process trains the run (``run_lock.claim``), removed when it stops.
 _LOCK = "training.lock"
+# What a last.pt holds besides the optional replay buffer.
+_TRAINING_STATE = frozenset(
+    {"recipe", "frames_done", "best_eval_reward", "next_eval", "train_seconds", "rng"}
+)
 
 # What a run writes into its folder; a new run refuses a folder holding any of them.
 _RUN_FILES = (
@@ -545,8 +550,21 @@ class Trainer:
         # On the CPU: load_state_dict places each state where its parameters are, except
         # Adam's step counts, which stay on the CPU as in a fresh run (on CUDA they would cost
         # a device sync per parameter and step).
-        state = load_checkpoint(self.checkpoint_dir / "last.pt")
-        self.recipe.load_state_dict(state["recipe"])
+        path = self.checkpoint_dir / "last.pt"
+        state = load_checkpoint(path)
+        missing = sorted(_TRAINING_STATE - state.keys())
+        if missing:
+            raise ValueError(
+                f"--resume: {path} is not a training checkpoint (it has no {', '.join(missing)}): "
+                "a policy-only file (best.pt, policy_*.pt, a shipped policy) cannot be continued"
+            )
+        try:
+            self.recipe.load_state_dict(state["recipe"])
+        except RuntimeError as error:
+            raise ValueError(
+                f"--resume: {path} does not fit the networks {self.out_dir / 'config.json'} "
+                f"describes: {one_line(error)}"
+            ) from None
         self.frames_done = int(state["frames_done"])
         self.best_eval_reward = float(state["best_eval_reward"])
         self.best_frames = state.get("best_frames")
