@@ -470,6 +470,32 @@ def test_code_version_is_dirty_for_changed_code_but_not_for_new_results(tmp_path
     assert len(clean["commit"]) == 40 and clean["dirty"] is False
     (tmp_path / "module.py").write_text("x = 2\n")
     assert code_version(tmp_path)["dirty"] is True
+    # Installed as a package into an ignored folder of someone's repository (a .venv): that
+    # repository's commit, "clean", was recorded as this code's.
+    installed = tmp_path / ".venv" / "lib" / "python3" / "site-packages"
+    installed.mkdir(parents=True)
+    (tmp_path / ".gitignore").write_text(".venv/\n")
+    assert code_version(installed)["commit"] == "unknown"
+
+
+def test_a_run_whose_last_batch_is_evaluated_writes_last_pt_once_at_the_end(
+    tmp_path, monkeypatch
+):
+    """The evaluation saved last.pt, then the end of training saved the same state again,
+    replay buffer included (hundreds of MB)."""
+    from torchrl_cdc.training.trainer import Trainer
+
+    saves = []
+    original = Trainer._save
+
+    def counted(self, name, with_buffer=True):
+        saves.append((name, self.frames_done))
+        return original(self, name, with_buffer)
+
+    monkeypatch.setattr(Trainer, "_save", counted)
+    cli.main(["cdc"], "test", tiny(tmp_path / "run"))  # 3,000 frames, evaluated every 1,500
+    last_saves = [frames for name, frames in saves if name == "last.pt"]
+    assert last_saves == sorted(set(last_saves)) and last_saves[-1] == 3_000
 
 
 def test_a_run_saved_before_new_architecture_fields_loads_with_its_own(tmp_path):

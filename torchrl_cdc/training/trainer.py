@@ -117,6 +117,17 @@ def code_version(root: Path | None = None) -> dict[str, Any]:
     """The package version, git commit, and whether tracked code differs from that commit."""
     root = root or Path(__file__).resolve().parents[2]
     try:
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        if Path(top).resolve() != root.resolve():
+            # Installed as a package (site-packages inside someone's repository, a .venv in
+            # this one): that repository's commit says nothing about this code.
+            raise OSError(f"{root} is not the root of a checkout")
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         ).stdout.strip()
@@ -209,6 +220,7 @@ class Trainer:
         self.next_eval = config.eval_every
         self.train_seconds = 0.0
         self._last_save = time.monotonic()
+        self._last_saved_frames: int | None = None
         if resume:
             self._restore()
             self._record_resume_changes()
@@ -392,14 +404,18 @@ class Trainer:
                     if stop.is_set():
                         # Between batches, where the saved state is the one an uninterrupted
                         # run passes through.
-                        self._save("last.pt")
+                        if self._last_saved_frames != self.frames_done:
+                            self._save("last.pt")
                         raise KeyboardInterrupt
                     batch_start = time.perf_counter()
         finally:
             collector.shutdown()
             if progress is not None:
                 progress.close()
-        self._save("last.pt")
+        if self._last_saved_frames != self.frames_done:
+            # Not when the last batch's evaluation saved it: a second write of the buffer
+            # (hundreds of MB) would change nothing.
+            self._save("last.pt")
 
     @contextmanager
     def _stop_at_batch_end(self) -> Iterator[threading.Event]:
@@ -540,6 +556,7 @@ class Trainer:
             (self.checkpoint_dir / _LEGACY_BUFFER).unlink(missing_ok=True)
         if name == "last.pt":
             self._last_save = time.monotonic()
+            self._last_saved_frames = self.frames_done
             # best.pt changes only once last.pt counts it: killed between the two files, a
             # resume keeps (or discards) the new best with the state it belongs to.
             pending = self.checkpoint_dir / _PENDING_BEST
