@@ -478,9 +478,7 @@ def test_code_version_is_dirty_for_changed_code_but_not_for_new_results(tmp_path
     assert code_version(installed)["commit"] == "unknown"
 
 
-def test_a_run_whose_last_batch_is_evaluated_writes_last_pt_once_at_the_end(
-    tmp_path, monkeypatch
-):
+def test_a_run_whose_last_batch_is_evaluated_writes_last_pt_once_at_the_end(tmp_path, monkeypatch):
     """The evaluation saved last.pt, then the end of training saved the same state again,
     replay buffer included (hundreds of MB)."""
     from torchrl_cdc.training.trainer import Trainer
