@@ -465,3 +465,27 @@ def test_a_damaged_config_json_gives_a_clear_error(finished_run, tmp_path, capsy
     assert f"{copy / 'config.json'} is damaged" in capsys.readouterr().err
     with pytest.raises(ValueError, match="is damaged or not a torchrl-cdc run"):
         evaluate_run(copy, episodes=2)
+
+
+def test_a_config_json_with_settings_this_code_does_not_know_is_refused(finished_run, tmp_path):
+    """They were dropped: the run loaded, and resumed, with today's defaults in their place."""
+    from torchrl_cdc.training.evaluation import evaluate_run
+
+    copy = tmp_path / "copy"
+    shutil.copytree(finished_run, copy)
+    saved = json.loads((copy / "config.json").read_text())
+    saved["algorithm_config"]["renamed_since"] = 3
+    (copy / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match=r"config.json: settings \['renamed_since'\] of CDCConfig"):
+        evaluate_run(copy, episodes=2)
+
+
+def test_an_archived_result_is_never_replaced(tmp_path):
+    """Extended, cut back to its own budget and extended again, a run archived its second
+    eval.json onto the first's eval_<frames>.json."""
+    from torchrl_cdc.training.trainer import _free_name
+
+    first = tmp_path / "eval_2500000.json"
+    assert _free_name(first) == first
+    first.write_text("{}")
+    assert _free_name(first) == tmp_path / "eval_2500000_2.json"

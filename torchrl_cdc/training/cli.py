@@ -277,7 +277,10 @@ def format_report(report: dict[str, Any], out_dir: Path) -> str:
     ]
     for name, stats in report["metrics"].items():
         lines.append(f"  {name:>20}: {stats['mean']:9.3f} ± {stats['std']:.3f}")
-    lines.append(f"outputs in {out_dir} (eval.json, curves.csv, learning_curve.png, checkpoints/)")
+    outputs = ["eval.json", "curves.csv", "learning_curve.png", "checkpoints/"]
+    if not (out_dir / "learning_curve.png").is_file():
+        outputs[2] = "no learning_curve.png: the plot extra (matplotlib) draws it"
+    lines.append(f"outputs in {out_dir} ({', '.join(outputs)})")
     return "\n".join(lines)
 
 

@@ -31,6 +31,13 @@ def _from_dict(cls: type, data: dict[str, Any]) -> Any:
     kwargs = {}
     # A field added after the run was saved takes the value the run was trained with.
     data = {**getattr(cls, "LEGACY_VALUES", {}), **data}
+    unknown = sorted(set(data) - {field.name for field in dataclasses.fields(cls)})
+    if unknown:
+        # Dropped, the run would load (and resume) with today's defaults in their place.
+        raise ValueError(
+            f"settings {unknown} of {cls.__name__} are unknown to this code (a run saved by "
+            "another version of torchrl-cdc?), so the run cannot be rebuilt as it was trained"
+        )
     hints = typing.get_type_hints(cls)
     for field in dataclasses.fields(cls):
         if field.name not in data:
@@ -55,8 +62,11 @@ def load_run_configs(run_dir: str | Path) -> tuple[str, TrainConfig, Any, dict[s
         algorithm = saved["algorithm"]
         if algorithm not in ALGORITHMS:
             raise ValueError(f"{run_dir} was trained with unknown algorithm {algorithm!r}")
-        train_config = _from_dict(TrainConfig, saved["train"])
-        algo_config = _from_dict(ALGORITHMS[algorithm].config_cls, saved["algorithm_config"])
+        try:
+            train_config = _from_dict(TrainConfig, saved["train"])
+            algo_config = _from_dict(ALGORITHMS[algorithm].config_cls, saved["algorithm_config"])
+        except ValueError as error:
+            raise ValueError(f"{config_path}: {error}") from None
     except (json.JSONDecodeError, KeyError, TypeError) as error:
         raise ValueError(
             f"{config_path} is damaged or not a torchrl-cdc run's configuration "

@@ -10,7 +10,7 @@ Outputs in the run directory:
   ``keep_eval_policies`` a policy-only ``checkpoints/policy_<frames>.pt`` per evaluation;
 * ``eval.json``: the final evaluation (``final_eval_episodes`` greedy episodes of the best model,
   and of the last one) with the measured frames/s;
-* ``learning_curve.png``.
+* ``learning_curve.png``, with the ``plot`` extra (matplotlib).
 
 Resume (``Trainer(..., resume=True)``) restores networks, targets, optimisers, exploration
 state, the replay buffer, the frame count and the RNG states, and stops at the same frame
@@ -145,6 +145,17 @@ def code_version(root: Path | None = None) -> dict[str, Any]:
     from torchrl_cdc import __version__
 
     return {"package": __version__, "commit": commit, "dirty": dirty}
+
+
+def _free_name(path: Path) -> Path:
+    """``path``, or ``<stem>_2<suffix>``, ``_3`` ... if taken: an archived result is never
+    replaced (a run extended, cut back to its own budget and extended again archives twice at
+    the same frame count)."""
+    candidate, number = path, 1
+    while candidate.exists():
+        number += 1
+        candidate = path.with_name(f"{path.stem}_{number}{path.suffix}")
+    return candidate
 
 
 class Trainer:
@@ -659,7 +670,7 @@ class Trainer:
         if self.config.frames > self.frames_done and finished.is_file():
             # An extension keeps the shorter budget's result, and until it finishes, no
             # eval.json says the run is done.
-            archived = finished.with_name(f"eval_{self.frames_done}.json")
+            archived = _free_name(finished.with_name(f"eval_{self.frames_done}.json"))
             os.replace(finished, archived)
             saved["budget_changes"][-1]["previous_result"] = archived.name
             changed = True
