@@ -117,20 +117,17 @@ def code_version(root: Path | None = None) -> dict[str, Any]:
     """The package version, git commit, and whether tracked code differs from that commit."""
     root = root or Path(__file__).resolve().parents[2]
     try:
-        top = subprocess.run(
-            ["git", "rev-parse", "--show-toplevel"],
+        top, commit = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel", "HEAD"],
             cwd=root,
             capture_output=True,
             text=True,
             check=True,
-        ).stdout.strip()
+        ).stdout.split()
         if Path(top).resolve() != root.resolve():
             # Installed as a package (site-packages inside someone's repository, a .venv in
             # this one): that repository's commit says nothing about this code.
             raise OSError(f"{root} is not the root of a checkout")
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
         dirty = bool(
             subprocess.run(
                 ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", _NOT_CODE],
@@ -215,7 +212,7 @@ class Trainer:
         self.primary_metric = PRIMARY_METRIC[task_of(config.scenario)]
         if requested_resume:
             self._refuse_another_experiment()
-        with self._claimed():  # refused here, before anything is written, if a run is live
+        with self._claim():  # refused here, before anything is written, if a run is live
             pass
         if requested_resume and not resume:
             print(
@@ -306,10 +303,8 @@ class Trainer:
                 + "; ".join(differ)
             )
 
-    @contextmanager
-    def _claimed(self) -> Iterator[None]:
-        with claim(self.out_dir / _LOCK, str(self.out_dir)):
-            yield
+    def _claim(self):
+        return claim(self.out_dir / _LOCK, str(self.out_dir))
 
     def _env_factory(self, num_envs: int, seed: int) -> Callable[[], EnvBase]:
         return self.config.env_factory(num_envs, seed)
@@ -358,7 +353,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ loop
     def train(self) -> dict[str, Any]:
-        with self._claimed():
+        with self._claim():
             return self._train()
 
     def _train(self) -> dict[str, Any]:
@@ -415,17 +410,19 @@ class Trainer:
                     if stop.is_set():
                         # Between batches, where the saved state is the one an uninterrupted
                         # run passes through.
-                        if self._last_saved_frames != self.frames_done:
-                            self._save("last.pt")
+                        self._save_last()
                         raise KeyboardInterrupt
                     batch_start = time.perf_counter()
         finally:
             collector.shutdown()
             if progress is not None:
                 progress.close()
+        self._save_last()
+
+    def _save_last(self) -> None:
+        # Not when this batch's evaluation saved it: a second write of the buffer (hundreds of
+        # MB) would change nothing.
         if self._last_saved_frames != self.frames_done:
-            # Not when the last batch's evaluation saved it: a second write of the buffer
-            # (hundreds of MB) would change nothing.
             self._save("last.pt")
 
     @contextmanager
