@@ -369,6 +369,14 @@ def _rollout_of(positions: torch.Tensor, matched_target: torch.Tensor, lengths: 
     )
 
 
+def test_at_last_step_reads_each_episodes_own_last_step():
+    steps, n_agents = 5, 2
+    values = torch.arange(2 * steps).view(2, steps, 1).expand(2, steps, n_agents)
+    lengths = torch.tensor([steps, 2])  # the second episode terminated after 2 steps
+    rollout = _rollout_of(torch.zeros(2, steps + 1, n_agents, 2), values, lengths)
+    assert rollout.at_last_step(values).tolist() == [[4, 4], [6, 6]]
+
+
 def test_settling_tells_a_team_at_rest_from_one_that_circulates():
     from torchrl_cdc.analysis.shortfall import settling
 

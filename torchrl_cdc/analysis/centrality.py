@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from torchrl_cdc.analysis.rollout import CommunicationRollout
+from torchrl_cdc.envs.metrics import mean_std
 
 __all__ = [
     "degree_centrality",
@@ -82,10 +83,6 @@ def eigenvector_centrality(weights: Tensor) -> Tensor:
     return result.to(weights.dtype)
 
 
-def _summary(values: Tensor) -> dict[str, float]:
-    return {"mean": float(values.mean()), "std": float(values.std(correction=0))}
-
-
 def degree_statistics(rollout: CommunicationRollout) -> dict[str, Any]:
     """Degree centrality at the first and the last step of each episode (paper Table 3).
 
@@ -96,11 +93,9 @@ def degree_statistics(rollout: CommunicationRollout) -> dict[str, Any]:
       (the spread that signals clusters, free of differences between episodes);
     * ``per_episode``: every episode's node degrees.
     """
-    last = (rollout.lengths - 1).long()
-    episodes = torch.arange(rollout.n_episodes)
     graphs = {
         "first_step": rollout.heat_kernel[:, 0],
-        "last_step": rollout.heat_kernel[episodes, last],
+        "last_step": rollout.at_last_step(rollout.heat_kernel),
     }
     result: dict[str, Any] = {
         "scenario": rollout.scenario,
@@ -111,7 +106,7 @@ def degree_statistics(rollout: CommunicationRollout) -> dict[str, Any]:
     for name, graph in graphs.items():
         degrees = degree_centrality(graph)  # (E, N)
         result[name] = {
-            **_summary(degrees),
+            **mean_std(degrees),
             "within_episode_std": float(degrees.std(dim=-1, correction=0).mean()),
             "per_episode": degrees.tolist(),
         }

@@ -94,6 +94,10 @@ class CommunicationRollout:
         """The episode average ``(sum_t H^t) / T`` of paper Fig. 6 (N, N)."""
         return self.episode_heat_kernel(episode).mean(0)
 
+    def at_last_step(self, values: Tensor) -> Tensor:
+        """``values`` (E, T, ...) at each episode's last step: (E, ...)."""
+        return values[torch.arange(self.n_episodes), (self.lengths - 1).long()]
+
     def final_positions(self) -> tuple[Tensor, Tensor]:
         """Agent (E, N, 2) and landmark (E, L, 2) positions after each episode's last step."""
         index = self.lengths.long().view(-1, 1, 1, 1)

@@ -25,11 +25,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import torch
 from torch import Tensor
 
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 from torchrl_cdc.envs.base import check_positive_int
+from torchrl_cdc.envs.metrics import mean_std
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.run_loader import load_run_configs
 
@@ -41,11 +41,6 @@ DEFAULT_TEAM_SIZES = {4: (3, 4, 5, 6, 7, 8), 10: (6, 8, 10, 12, 14, 16)}
 _MATCHED_KEY = ("next", *AGENTS("info", "matched_distance"))
 
 
-def _summary(values: Tensor) -> dict[str, float]:
-    values = values.double()
-    return {"mean": float(values.mean()), "std": float(values.std(correction=0))}
-
-
 def episode_transfer_metrics(rollout: CommunicationRollout) -> dict[str, Tensor]:
     """Per-episode ``{name: (E,)}``: the farthest-agent distances and the task's metrics."""
     metrics = dict(rollout.metrics)
@@ -55,9 +50,7 @@ def episode_transfer_metrics(rollout: CommunicationRollout) -> dict[str, Tensor]
         metrics["farthest_distance"] = rollout.farthest_landmark_distance()
     if _MATCHED_KEY in rollout.rollout.keys(include_nested=True):
         matched = rollout.rollout.get(_MATCHED_KEY).squeeze(-1)  # (E, T, N)
-        last = (rollout.lengths - 1).long()
-        final = matched[torch.arange(matched.shape[0]), last]
-        metrics["farthest_target_distance"] = final.max(-1).values
+        metrics["farthest_target_distance"] = rollout.at_last_step(matched).max(-1).values
     return {key: value.float() for key, value in metrics.items()}
 
 
@@ -107,7 +100,7 @@ def team_size_transfer(
         values = episode_transfer_metrics(rollout)
         row: dict[str, Any] = {
             "n_agents": int(n_agents),
-            "metrics": {name: _summary(value) for name, value in values.items()},
+            "metrics": {name: mean_std(value) for name, value in values.items()},
         }
         if keep_episodes:
             row["per_episode"] = {name: value.tolist() for name, value in values.items()}

@@ -72,7 +72,7 @@ def evaluate(
             )
             per_round.append(episode_metrics(task, rollout.reshape(batch, horizon), env))
     return {
-        key: _mean_std(torch.cat([values[key] for values in per_round])[:episodes])
+        key: mean_std(torch.cat([values[key] for values in per_round])[:episodes])
         for key in METRICS[task]
     }
 
@@ -141,5 +141,7 @@ def navigation_info_from_observation(
     return landmark_coverage(positions, landmarks, agent_radius)[1]
 
 
-def _mean_std(values: torch.Tensor) -> dict[str, float]:
+def mean_std(values: torch.Tensor) -> dict[str, float]:
+    """``{"mean", "std"}`` of ``values``, the population std (every episode is counted)."""
+    values = values.double()
     return {"mean": values.mean().item(), "std": values.std(correction=0).item()}
