@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from torchrl_cdc.envs import SCENARIOS
-from torchrl_cdc.training import cli
+from torchrl_cdc.training import cli, load_run, make_run_env
 from torchrl_cdc.training.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,6 +170,12 @@ def test_a_run_with_its_buffer_in_the_legacy_file_resumes_with_that_buffer(tmp_p
 
     restored = cli.trainer_from_flags(["cdc"], ["--resume", str(out)]).recipe.replay_buffer
     torch.testing.assert_close(replay_buffer_state(restored), buffer, rtol=0, atol=0)
+    # Loading the run for analysis reads the same file, and only with last.pt.
+    env = make_run_env(out, 1, seed=0)
+    loaded = load_run(out, env, checkpoint="last.pt", with_recipe=True, with_replay_buffer=True)
+    assert replay_buffer_state(loaded.recipe.replay_buffer)["size"] == buffer["size"]
+    best = load_run(out, env, checkpoint="best.pt", with_recipe=True, with_replay_buffer=True)
+    assert len(best.recipe.replay_buffer) == 0
     cli.main(["cdc"], "test", ["--resume", str(out)])
     # The buffer now lives in last.pt, so the old file goes.
     assert "replay_buffer" in load_checkpoint(last) and not legacy.exists()

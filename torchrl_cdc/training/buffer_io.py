@@ -25,6 +25,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import ReplayBuffer
 
+from torchrl_cdc.training.checkpoint import load_checkpoint
+
+LEGACY_BUFFER_FILE = "replay_buffer.pt"
+
 
 def replay_buffer_state(buffer: ReplayBuffer) -> dict[str, Any]:
     size = len(buffer)
@@ -47,6 +51,16 @@ def restore_replay_buffer(buffer: ReplayBuffer, state: dict[str, Any]) -> None:
     buffer.extend(contents)
 
 
-def load_legacy_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike) -> None:
-    """Runs checkpointed before the buffer moved into ``last.pt`` kept it in its own file."""
-    restore_replay_buffer(buffer, torch.load(Path(path), map_location="cpu", weights_only=True))
+def saved_buffer_state(state: dict[str, Any], checkpoint: str | os.PathLike) -> dict | None:
+    """The replay buffer saved with the checkpoint ``state`` read from ``checkpoint``, or None.
+
+    Runs checkpointed before the buffer moved into ``last.pt`` kept it beside it, in
+    :data:`LEGACY_BUFFER_FILE`; that file belongs to ``last.pt`` only.
+    """
+    if "replay_buffer" in state:
+        return state["replay_buffer"]
+    checkpoint = Path(checkpoint)
+    legacy = checkpoint.with_name(LEGACY_BUFFER_FILE)
+    if checkpoint.name == "last.pt" and legacy.is_file():
+        return load_checkpoint(legacy)
+    return None

@@ -22,7 +22,7 @@ from torchrl.envs import EnvBase
 from torchrl_cdc.algorithms import ALGORITHMS
 from torchrl_cdc.algorithms.base import GroupSizes, Recipe
 from torchrl_cdc.envs import scenario_name, task_of
-from torchrl_cdc.training.buffer_io import restore_replay_buffer
+from torchrl_cdc.training.buffer_io import restore_replay_buffer, saved_buffer_state
 from torchrl_cdc.training.checkpoint import load_checkpoint, one_line
 from torchrl_cdc.training.config import TrainConfig, usable_device
 
@@ -194,8 +194,9 @@ def load_run(
             recipe.load_state_dict(state["recipe"])
         except RuntimeError as error:
             raise ValueError(f"{mismatch}: {one_line(error)}") from None
-        if with_replay_buffer and state.get("replay_buffer"):
-            restore_replay_buffer(recipe.replay_buffer, state["replay_buffer"])
+        buffer = saved_buffer_state(state, path) if with_replay_buffer else None
+        if buffer is not None:
+            restore_replay_buffer(recipe.replay_buffer, buffer)
     try:
         recipe.policy.load_state_dict(state["policy"])
     except RuntimeError as error:

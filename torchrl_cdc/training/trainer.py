@@ -55,9 +55,10 @@ from torchrl_cdc.algorithms.base import NonFiniteLossError, OffPolicyRecipe, Rec
 from torchrl_cdc.envs import PRIMARY_METRIC, evaluate, task_of
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training.buffer_io import (
-    load_legacy_replay_buffer,
+    LEGACY_BUFFER_FILE,
     replay_buffer_state,
     restore_replay_buffer,
+    saved_buffer_state,
 )
 from torchrl_cdc.training.checkpoint import (
     eval_policy_name,
@@ -88,8 +89,6 @@ RecipeFactory = Callable[[EnvBase], Recipe]
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 
-# Where runs checkpointed before the buffer moved into last.pt kept it.
-_LEGACY_BUFFER = "replay_buffer.pt"
 # A new best policy waits here until the last.pt that counts it is written (see _save).
 _PENDING_BEST = "best.pt.pending"
 # Held while a process trains the run (``run_lock.claim``), removed when it stops.
@@ -561,7 +560,7 @@ class Trainer:
             payload["replay_buffer"] = replay_buffer_state(self.recipe.replay_buffer)
         save_checkpoint(self.checkpoint_dir / name, payload)
         if "replay_buffer" in payload:
-            (self.checkpoint_dir / _LEGACY_BUFFER).unlink(missing_ok=True)
+            (self.checkpoint_dir / LEGACY_BUFFER_FILE).unlink(missing_ok=True)
         if name == "last.pt":
             self._last_save = time.monotonic()
             self._last_saved_frames = self.frames_done
@@ -605,11 +604,9 @@ class Trainer:
         self.train_seconds = float(state["train_seconds"])
         set_rng_state(state["rng"])
         if isinstance(self.recipe, OffPolicyRecipe):
-            legacy = self.checkpoint_dir / _LEGACY_BUFFER
-            if "replay_buffer" in state:
-                restore_replay_buffer(self.recipe.replay_buffer, state["replay_buffer"])
-            elif legacy.is_file():
-                load_legacy_replay_buffer(self.recipe.replay_buffer, legacy)
+            buffer = saved_buffer_state(state, self.checkpoint_dir / "last.pt")
+            if buffer is not None:
+                restore_replay_buffer(self.recipe.replay_buffer, buffer)
             else:
                 print(
                     f"--resume: {self.checkpoint_dir / 'last.pt'} holds no replay buffer (the "
