@@ -327,6 +327,16 @@ def test_bad_flags_give_clear_errors(tmp_path, capsys, flags, message):
     assert message in capsys.readouterr().err
 
 
+def test_a_refused_setting_is_reported_without_the_usage_page(tmp_path, capsys):
+    # Flags that parse but ask for something refused: the message alone, not after the
+    # 30-odd lines of usage (a misspelt flag keeps argparse's usage).
+    with pytest.raises(SystemExit) as raised:
+        cli.main(["cdc"], "test", tiny(tmp_path / "bad", "--delta", "2"))
+    assert raised.value.code == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and lines[0].endswith(": error: delta must be in (0, 1), got 2.0")
+
+
 def test_a_budget_within_the_warm_up_is_refused_before_the_run_folder(tmp_path, capsys):
     out = tmp_path / "run"
     with pytest.raises(SystemExit):  # the default 10,000-frame warm-up: not one update

@@ -232,11 +232,13 @@ def main(algorithms: list[str], description: str, argv: list[str] | None = None)
         NotADirectoryError,
         RunClaimed,
     ) as error:
-        parser.error(str(error))
+        # The flags parsed; what they ask for is refused. The message names the flag, and a
+        # page of usage above it would bury it.
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
     try:
         report = trainer.train()
     except RunClaimed as error:
-        parser.error(str(error))
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
     except NonFiniteLossError as error:
         parser.exit(1, f"{parser.prog}: error: {error}\n")
     except KeyboardInterrupt:
