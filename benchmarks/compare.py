@@ -8,7 +8,8 @@ and the exact command, for a resumed run also the one that started it) and copie
 ``config.json``, ``eval.json``, ``curves.csv``, ``learning_curve.png`` and the weights of its
 best policy (``checkpoints/best.pt``, the policy alone) to ``benchmarks/results/runs/<run
 name>/``, a folder ``load_run`` and ``examples/evaluate.py`` read. The paper's protocol: 3
-seeds; basic sizes at 2.5M frames, scalable sizes at 1.5M.
+seeds (the paper's 5); its training episodes times the horizon, so 2.5M frames at the basic
+sizes, 1.5M at the scalable ones, 750k for Navigation N = 10 (25-step episodes).
 
 ``--ray [ADDRESS]`` runs the same grid on a Ray cluster instead, one task per run (see
 :func:`run_pending_on_ray` and the README's "Running on a cluster").
@@ -60,6 +61,7 @@ from common import (
     read_records,
 )
 
+from torchrl_cdc.envs import SCENARIO_CLASSES
 from torchrl_cdc.training.checkpoint import save_policy
 from torchrl_cdc.training.cli import positive_int
 from torchrl_cdc.training.run_lock import RunClaimed
@@ -240,10 +242,19 @@ VARIANTS.update(
     }
 )
 BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
+# The paper's training episodes (Section 4.2): 50,000 for the basic Formation, Line and Pack,
+# 100,000 for the basic Navigation, 30,000 for every scalable version.
+BASIC_EPISODES = {"navigation": 100_000, "formation": 50_000, "line": 50_000, "pack": 50_000}
+SCALABLE_EPISODES = 30_000
 
 
 def default_frames(scenario: str, n_agents: int) -> int:
-    return 2_500_000 if n_agents <= BASIC_SIZE[scenario] else 1_500_000
+    """The paper's budget in frames: its episodes times the task's horizon (25 steps on
+    Navigation, 50 elsewhere), so 2.5M at the basic sizes, 1.5M at the scalable ones and 750k
+    for Navigation N = 10."""
+    basic = n_agents <= BASIC_SIZE[scenario]
+    episodes = BASIC_EPISODES[scenario] if basic else SCALABLE_EPISODES
+    return episodes * SCENARIO_CLASSES[scenario].horizon
 
 
 def run_name(
@@ -495,7 +506,9 @@ def make_record(
         "code_version": report["code_version"],
         "metrics": report["metrics"],
         "primary_metric": report["primary_metric"],
-        "protocol_budget": frames == default_frames(scenario, n_agents),
+        # What it trained, not what was asked: a finished run of another budget found in the
+        # runs folder is recorded as what it is.
+        "protocol_budget": report["frames"] == default_frames(scenario, n_agents),
         "extended_from": extended_from,
         "reproduce": shlex.join(
             [

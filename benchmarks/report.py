@@ -254,7 +254,10 @@ def rival_lines(
 def scalable_lines(records: list[dict]) -> list[str]:
     """Issue 21's heat-kernel target at the scalable sizes (success and baselines: below)."""
     runs = protocol_runs(records)
-    lines = ["## Scalable-size targets (1.5M frames, 3 seeds)", ""]
+    lines = [
+        "## Scalable-size targets (the paper's budgets: 1.5M frames, Navigation 750k; 3 seeds)",
+        "",
+    ]
     for (task, n_agents), rivals in SCALABLE_RIVALS.items():
         cdc = runs_of(runs, task, n_agents, "cdc")
         if not cdc:

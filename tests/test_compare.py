@@ -25,6 +25,43 @@ def test_a_non_protocol_budget_is_part_of_the_run_name():
     assert compare.run_name("cdc", "formation", 4, 0, 3_500_000) == "cdc_formation_N4_s0_f3500000"
 
 
+def test_the_protocol_budget_is_the_papers_episodes_times_the_horizon():
+    # Section 4.2: 50,000 episodes (basic Navigation 100,000) and 30,000 at the scalable
+    # sizes; Navigation's episodes last 25 steps, the others' 50.
+    compare = load_compare()
+    budgets = {
+        (task, n): compare.default_frames(task, n)
+        for task, n in [("navigation", 3), ("navigation", 10), ("formation", 4), ("line", 10)]
+    }
+    assert budgets == {
+        ("navigation", 3): 2_500_000,
+        ("navigation", 10): 750_000,
+        ("formation", 4): 2_500_000,
+        ("line", 10): 1_500_000,
+    }
+    assert compare.default_frames("pack", 4) == 2_500_000
+    assert compare.default_frames("pack", 8) == 1_500_000
+    assert compare.run_name("maddpg", "navigation", 10, 0, 1_500_000).endswith("_f1500000")
+
+
+def test_a_record_says_protocol_budget_for_the_frames_the_run_trained(tmp_path):
+    compare = load_compare()
+    compare.RESULTS = tmp_path / "results"
+    out = tmp_path / "runs" / "cdc_formation_N10_s0"
+    out.mkdir(parents=True)
+    command = "train_cdc.py --scenario formation --n-agents 10 --seed 0 --frames 1000000"
+    report = {"algorithm": "cdc", "frames": 1_000_000, "command": command}
+    report |= {"train_seconds": 1.0, "frames_per_second": 1.0, "code_version": {}}
+    report |= {"metrics": {}, "primary_metric": "success"}
+    (out / "eval.json").write_text(json.dumps(report))
+    script = str(ROOT / "examples" / "train_cdc.py")
+    trained = {"run": out.name, "out": str(out), "extended_from": None, "wall_seconds": 1.0}
+    trained["command"] = [sys.executable, script, *command.split()[1:]]
+    # Asked for the protocol's 1.5M, found a finished 1M run in the runs folder.
+    record = compare.make_record(trained, "cdc", "formation", 10, 0, 1_500_000, [])
+    assert record["frames"] == 1_000_000 and record["protocol_budget"] is False
+
+
 def fake_run(directory: Path, frames: int) -> None:
     (directory / "checkpoints").mkdir(parents=True)
     (directory / "checkpoints" / "last.pt").write_bytes(b"checkpoint")
