@@ -148,9 +148,13 @@ PAPER_BUDGET_TARGETS = {("formation", 4): (0.9, 0.7), ("line", 4): (0.9, 0.7)}
 SUCCESS_LEVEL = 0.9
 
 
+# Success shares are stored in float32: 90 of 100 reads 0.89999998.
+FLOAT32_TOLERANCE = 1e-6
+
+
 def reaches(share: float, level: float) -> bool:
-    """``share >= level`` for a success share stored in float32: 90 of 100 reads 0.89999998."""
-    return share >= level - 1e-6
+    """``share >= level`` for a success share stored in float32."""
+    return share >= level - FLOAT32_TOLERANCE
 
 
 HEAT_KERNEL_RIVALS = {
@@ -224,15 +228,18 @@ def rival_lines(
         if not seeds:
             not_run.append(rival)
             continue
-        ahead = mean_of(mine, "success") > mean_of(theirs, "success")
-        word = "holds" if ahead else "does not hold"
-        if len(seeds) < PROTOCOL_SEEDS:
-            word += " (provisional)"
-        # The verdict is the issue's (mean success); the seeds and the reward beside it
-        # show when one seed decides it or the reward disagrees.
+        leads, success_word = ahead(
+            metric_values(mine, "success"), metric_values(theirs, "success")
+        )
+        word = verdict(leads, len(seeds) >= PROTOCOL_SEEDS)
+        if not leads:
+            word += f", {success_word}"
+        # The verdict is the issue's (success); the seeds and the reward beside it show when
+        # one seed decides it or the reward disagrees.
         mine, theirs = (sorted(group, key=lambda run: run["seed"]) for group in (mine, theirs))
         seed_wins = sum(
-            ours["metrics"]["success"]["mean"] > other["metrics"]["success"]["mean"]
+            ours["metrics"]["success"]["mean"]
+            > other["metrics"]["success"]["mean"] + FLOAT32_TOLERANCE
             for ours, other in zip(mine, theirs)
         )
         reward_word = compare_means(metric_values(mine, "reward"), metric_values(theirs, "reward"))
@@ -277,9 +284,16 @@ def compare_means(mine: list[float], theirs: list[float]) -> str:
         word = "level" if gap == 0 else "ahead" if gap > 0 else "behind"
         return f"{word} (one seed, no spread to judge it by)"
     variance = sum(statistics.variance(v) / len(v) for v in (mine, theirs) if len(v) > 1)
-    if abs(gap) <= math.sqrt(variance):
-        return "level (within one standard error)" if variance else "level"
+    if abs(gap) <= max(math.sqrt(variance), FLOAT32_TOLERANCE):
+        return "level within one standard error" if variance else "level"
     return "ahead" if gap > 0 else "behind"
+
+
+def ahead(mine: list[float], theirs: list[float]) -> tuple[bool, str]:
+    """Whether ``mine`` leads ``theirs`` by more than one standard error (:func:`compare_means`),
+    and the words for it: every "ahead" target is judged by this one rule."""
+    word = compare_means(mine, theirs)
+    return word.startswith("ahead"), word
 
 
 def verdict(holds: bool, complete: bool) -> str:
@@ -327,9 +341,9 @@ def baseline_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[
                 f"  - {task}, N = {n_agents}: cannot be judged, no {', '.join(missing)} run."
             )
             continue
-        cdc_mean = mean_of(cdc, metric)
         others = {name: runs[(task, n_agents, name)] for name in BASELINES}
-        holds = all(cdc_mean > mean_of(r, metric) for r in others.values())
+        mine = metric_values(cdc, metric)
+        holds = all(ahead(mine, metric_values(r, metric))[0] for r in others.values())
         complete = all(len(r) >= PROTOCOL_SEEDS for r in [cdc, *others.values()])
         against = "; ".join(f"{name} {describe(r, metric)}" for name, r in others.items())
         secondary = ""
@@ -359,10 +373,11 @@ def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[
         if not seeds:
             not_run.append(name)
             continue
-        holds = mean_of(cdc, "success") > mean_of(ablation, "success")
+        holds, word = ahead(metric_values(cdc, "success"), metric_values(ablation, "success"))
         complete = len(cdc) >= PROTOCOL_SEEDS and len(ablation) >= PROTOCOL_SEEDS
         lines.append(
-            f"  - {name}, seeds {sorted(seeds)}: {verdict(holds, complete)}; "
+            f"  - {name}, seeds {sorted(seeds)}: {verdict(holds, complete)}"
+            f"{'' if holds else ', ' + word}; "
             f"cdc {mean_std(metric_values(cdc, 'success'))} "
             f"(reward {mean_std(metric_values(cdc, 'reward'))}), "
             f"{name} {mean_std(metric_values(ablation, 'success'))} "

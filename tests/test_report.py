@@ -106,12 +106,16 @@ def test_targets_fail_and_stay_provisional_with_few_seeds(tmp_path):
     assert "does not hold (provisional); success 0.30 ± 0.20 (2 of 3 seeds)" in target_line(
         lines, "- formation, N = 4: "
     )
+    # 0.30 ± 0.20 over two seeds against one seed's 0.20: within one standard error, no lead.
     ahead = target_line(lines, "- formation, N = 4 (success): ")
-    assert "holds (provisional)" in ahead and "does not" not in ahead
+    assert "does not hold (provisional)" in ahead
     assert ahead.endswith("Reward: cdc -5.50 ± 0.50, maddpg -5.00, ippo-norm-adv -5.00.")
     # The ablation is compared with the heat kernel on the seeds both have: seed 0 only.
     ablation = target_line(lines, "- cdc-mean, seeds [0]: ")
-    assert "does not hold (provisional); cdc 0.10" in ablation
+    assert (
+        "does not hold (provisional), behind (one seed, no spread to judge it by); cdc 0.10"
+        in ablation
+    )
     not_run = target_line(lines, "- no run yet: ")
     assert "cdc-knn" in not_run and "cdc-mean" not in not_run
 
@@ -144,19 +148,21 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
     assert "holds (provisional); cdc 0.99 ± 0.01, cdc-mean 0.50 ± 0.00;" in rival
     assert "ahead on 2 of 2 seeds; on reward level" in rival
 
-    # One seed decides the mean, and the reward points the other way: both are said.
+    # One seed decides the mean, which is then no lead (0.995 against 0.5, one standard error
+    # 0.5), and the reward points the other way: all of it is said.
     softmax = [record("cdc-softmax", 0, 1.0), record("cdc-softmax", 1, 0.0)]
     softmax[0]["metrics"]["reward"]["mean"] = -3.0
     softmax[1]["metrics"]["reward"]["mean"] = -4.0
     lines = write_records(tmp_path, [*cdc, *softmax])
     rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0, 1])")
-    assert "holds (provisional);" in rival and "ahead on 1 of 2 seeds; on reward behind" in rival
+    assert "does not hold (provisional), level within one standard error;" in rival
+    assert "ahead on 1 of 2 seeds; on reward behind" in rival
     # A gap within one standard error of the difference over seeds is no lead either way.
     softmax[0]["metrics"]["reward"]["mean"] = -4.0
     softmax[1]["metrics"]["reward"]["mean"] = -6.0
     lines = write_records(tmp_path, [*cdc, *softmax])
     rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0, 1])")
-    assert "on reward level (within one standard error)" in rival
+    assert "on reward level within one standard error" in rival
     # One seed a side: the gap is named, and so is the lack of a spread to judge it by.
     lines = write_records(tmp_path, [cdc[0], softmax[0]])
     rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0])")
@@ -167,6 +173,19 @@ def test_paper_budget_targets_need_every_seed_and_compare_on_shared_seeds(tmp_pa
 def stored_in_float32(share: float) -> float:
     """A success share as an evaluation reads it back from a float32 tensor."""
     return float(torch.tensor(share, dtype=torch.float32))
+
+
+def test_equal_success_stored_in_float32_is_no_lead(tmp_path):
+    # The same true mean, 0.8167, from other seeds' shares: float32 rounding leaves a gap of
+    # 2e-8, which is not a lead for the heat kernel, on any seed or against any baseline.
+    cdc = [record("cdc", s, stored_in_float32(v)) for s, v in enumerate((0.80, 0.80, 0.85))]
+    mean = [record("cdc-mean", s, stored_in_float32(v)) for s, v in enumerate((0.80, 0.81, 0.84))]
+    lines = write_records(tmp_path, [*cdc, *mean])
+    rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0, 1, 2])")
+    assert "does not hold, level within one standard error;" in rival
+    assert "ahead on 1 of 3 seeds" in rival
+    ablation = target_line(lines, "- cdc-mean, seeds [0, 1, 2]:")
+    assert ablation.strip().startswith("- cdc-mean, seeds [0, 1, 2]: does not hold, level")
 
 
 def test_a_success_share_read_back_from_float32_meets_its_level(tmp_path):
@@ -197,7 +216,7 @@ def test_rival_lines_say_when_each_run_first_reached_the_success_level(tmp_path)
     write_success_curve(tmp_path, mean["run"], {1_300_000: 0.89, 2_200_000: 0.95, 2_500_000: 1.0})
     lines = write_records(tmp_path, [cdc, mean, record("cdc-softmax", 0, 0.2)])
     rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0])")
-    assert "does not hold (provisional);" in rival
+    assert "does not hold (provisional), level (one seed, no spread to judge it by);" in rival
     assert rival.endswith("greedy success first ≥ 0.9 at cdc 1.3M, cdc-mean 2.2M.")
     # A run without curves on record, or one that never got there, says so.
     rival = target_line(lines, "- heat kernel ahead of cdc-softmax (success, seeds [0])")
@@ -277,7 +296,8 @@ def test_heat_kernel_against_the_global_average_at_ten_agents(tmp_path):
     lines = write_records(tmp_path, [*cdc, *mean])
     assert "- formation, N = 10: CDC success 0.90 ± 0.08." in lines
     rival = target_line(lines, "- heat kernel ahead of cdc-mean (success, seeds [0, 1, 2])")
-    assert rival.startswith("  - heat kernel ahead of cdc-mean") and "does not hold;" in rival
+    assert rival.startswith("  - heat kernel ahead of cdc-mean")
+    assert "does not hold, level within one standard error;" in rival
     assert "  - heat kernel ahead of cdc-softmax: no run yet." in lines
 
 
