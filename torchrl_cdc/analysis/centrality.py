@@ -101,7 +101,8 @@ def degree_statistics(rollout: CommunicationRollout) -> dict[str, Any]:
         "scenario": rollout.scenario,
         "n_agents": rollout.n_agents,
         "episodes": rollout.n_episodes,
-        "definition": "weighted degree d_u = sum_{v != u} H_uv of the message weights H^t",
+        "definition": "weighted degree d_v = sum_{u != v} H_uv of the message weights H^t "
+        "(what the others take from agent v)",
     }
     for name, graph in graphs.items():
         degrees = degree_centrality(graph)  # (E, N)

@@ -63,9 +63,8 @@ def shortfall(rollout: CommunicationRollout) -> dict[str, float]:
     """
     agents, landmarks = rollout.final_positions()
     on_curve = shape_distance(rollout.scenario, agents, landmarks)
-    last_step = (rollout.lengths.long() - 1).view(-1, 1, 1, 1)
     per_step = rollout.rollout[("next", *AGENTS("info", "matched_distance"))]
-    matched = per_step.gather(1, last_step.expand(-1, 1, *per_step.shape[2:]))[:, 0, :, 0]
+    matched = rollout.at_last_step(per_step)[..., 0]
     mean_matched = matched.mean().item()
     return {
         "matched_distance": mean_matched,
