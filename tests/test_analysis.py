@@ -82,6 +82,28 @@ def test_rollout_records_graph_and_matches_evaluate(runs):
     torch.testing.assert_close(rollout.positions[:, 0], observation)
 
 
+def test_the_analysis_package_works_without_matplotlib(runs, tmp_path):
+    # matplotlib is the plot extra: only drawing needs it, and drawing says so before any work.
+    import subprocess
+    import sys
+
+    script = f"""
+import sys
+sys.modules["matplotlib"] = None  # what a base install without the plot extra sees
+from torchrl_cdc.analysis import analyse_communication, team_size_transfer, shortfall
+try:
+    analyse_communication({str(runs["formation"])!r}, {str(tmp_path / "drawn")!r})
+except ModuleNotFoundError as error:
+    print(error)
+"""
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert "pip install 'torchrl-cdc[plot]'" in result.stdout
+    assert not (tmp_path / "drawn").exists()
+
+
 def test_capture_needs_a_communication_layer():
     with pytest.raises(ValueError, match="MessageWeighting"):
         with capture_message_weights(torch.nn.Linear(2, 2)):

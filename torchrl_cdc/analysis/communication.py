@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from torch import Tensor
@@ -25,14 +26,6 @@ from torchrl_cdc.analysis.centrality import (
     degree_statistics,
     degree_table_markdown,
     eigenvector_centrality,
-)
-from torchrl_cdc.analysis.plots import (
-    frame_steps,
-    plot_circular_graph,
-    plot_heatmap,
-    save_frame_strip,
-    save_frames,
-    save_gif,
 )
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 from torchrl_cdc.envs import check_vmas_task
@@ -71,6 +64,7 @@ def analyse_communication(
     Returns:
         The paths written (``{name: path}``) and the degree statistics.
     """
+    _plots()  # before any work: everything here is drawn
     run_dir = Path(run_dir)
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "analysis"
     check_positive_int("episodes", episodes)
@@ -157,6 +151,22 @@ def _source(run_dir: Path, loaded: LoadedRun, seed: int) -> dict[str, Any]:
     }
 
 
+def _plots() -> ModuleType:
+    """:mod:`.plots`, imported when drawn: the rest of the analysis package works without the
+    ``plot`` extra."""
+    try:
+        from torchrl_cdc.analysis import plots
+    except ModuleNotFoundError as error:
+        if error.name != "matplotlib":
+            raise
+        raise ModuleNotFoundError(
+            "analyse_communication draws with matplotlib, which is not installed: "
+            "pip install 'torchrl-cdc[plot]'",
+            name="matplotlib",
+        ) from error
+    return plots
+
+
 def _write_frames(
     rollout: CommunicationRollout,
     episode: int,
@@ -166,19 +176,20 @@ def _write_frames(
     fps: int,
 ) -> dict[str, Any]:
     """Figs. 4-5: the graph on the arena at a few steps, as PNG frames, a strip and a GIF."""
-    steps = frame_steps(int(rollout.lengths[episode]), n_frames)
+    plots = _plots()
+    steps = plots.frame_steps(int(rollout.lengths[episode]), n_frames)
     written: dict[str, Any] = {}
-    frames = save_frames(rollout, episode, out_dir / "frames", steps)
+    frames = plots.save_frames(rollout, episode, out_dir / "frames", steps)
     # Frames an earlier analysis drew at other steps would pass for this episode's.
     for stale in set((out_dir / "frames").glob("frame_*.png")) - set(frames):
         stale.unlink()
     written["frames"] = [str(p) for p in frames]
     written["frames_strip"] = str(
-        save_frame_strip(rollout, episode, out_dir / "frames_strip.png", steps)
+        plots.save_frame_strip(rollout, episode, out_dir / "frames_strip.png", steps)
     )
     animation = out_dir / f"episode_{episode}.gif"
     if gif:
-        written["gif"] = str(save_gif(rollout, episode, animation, fps=fps))
+        written["gif"] = str(plots.save_gif(rollout, episode, animation, fps=fps))
     # Likewise a GIF of another episode, or of this one by an earlier checkpoint.
     for stale in set(out_dir.glob("episode_*.gif")) - ({animation} if gif else set()):
         stale.unlink()
@@ -194,10 +205,11 @@ def _write_graph_figures(
 ) -> dict[str, str]:
     """Fig. 6: the episode-averaged H as a heatmap and as a circular graph."""
     label = f"{rollout.scenario} N={rollout.n_agents}, episode {episode}"
-    heatmap = plot_heatmap(
+    plots = _plots()
+    heatmap = plots.plot_heatmap(
         mean_heat, out_dir / "heatmap.png", leaders=rollout.leaders, title=f"mean H, {label}"
     )
-    circular = plot_circular_graph(
+    circular = plots.plot_circular_graph(
         mean_heat,
         centrality,
         out_dir / "circular_graph.png",
