@@ -7,9 +7,9 @@ algorithm, scenario, team size, seed, frames, wall time, code version, the final
 and the exact command, for a resumed run also the one that started it) and copies its
 ``config.json``, ``eval.json``, ``curves.csv``, ``learning_curve.png`` and the weights of its
 best policy (``checkpoints/best.pt``, the policy alone) to ``benchmarks/results/runs/<run
-name>/``, a folder ``load_run`` and ``examples/evaluate.py`` read. The paper's protocol: 3
-seeds (the paper's 5); its training episodes times the horizon, so 2.5M frames at the basic
-sizes, 1.5M at the scalable ones, 750k for Navigation N = 10 (25-step episodes).
+name>/``, a folder ``load_run`` and ``examples/evaluate.py`` read. The protocol: 3
+seeds (the paper has 5), and the paper's training episodes times the horizon, so 2.5M frames
+at the basic sizes, 1.5M at the scalable ones, 750k for Navigation N = 10 (25-step episodes).
 
 ``--ray [ADDRESS]`` runs the same grid on a Ray cluster instead, one task per run (see
 :func:`run_pending_on_ray` and the README's "Running on a cluster").

@@ -37,7 +37,7 @@ from torchrl_cdc.training.loggers import read_curves
 PAPER_CDC = {
     ("navigation", 3): "reward −39.16 ± 4.77, collisions 0.56 ± 0.19, distance 0.4 ± 1.66",
     ("formation", 4): "reward −4.22 ± 1.46, time 11.82 ± 5.49, success 0.99 ± 0.12",
-    ("line", 4): "success 0.98",
+    ("line", 4): "reward −5.97 ± 1.73, time 10.42 ± 5.58, success 0.98 ± 0.13",
     ("formation", 10): "reward −7.51 ± 1.06, time 15.21 ± 9.23, success 0.99 ± 0.1",
     ("line", 10): "reward −7.96 ± 1.19, time 15.06 ± 12.02, success 0.91 ± 0.29",
     ("pack", 4): "reward 369.5 ± 463.92, distance 1.09 ± 0.1, targets caught 0.96 ± 0.93 "
@@ -599,7 +599,10 @@ def paper_line(task: str, n_agents: int) -> list[str]:
         parts.append(f"CDC {PAPER_CDC[(task, n_agents)]}")
     if (task, n_agents) in PAPER_MADDPG:
         parts.append(f"MADDPG {PAPER_MADDPG[(task, n_agents)]}")
-    return [f"Paper (Table 1): {'; '.join(parts)}.", ""] if parts else []
+    # The paper's spread is over its 500 greedy episodes (5 seeds x 100); the tables' is over
+    # the seeds' means, so only the means compare.
+    heading = "Paper (Table 1, ± over its 500 episodes, ours over seeds)"
+    return [f"{heading}: {'; '.join(parts)}.", ""] if parts else []
 
 
 def task_section(
