@@ -223,6 +223,7 @@ def screen_rows(records: list[tuple[dict, Path]], seeds: tuple[int, ...]) -> lis
                 if (record["variant"], record["scenario"], record["n_agents"])
                 == (variant, scenario, N_AGENTS)
                 and record["seed"] in seeds
+                and record["frames"] >= SCREEN_FRAMES
                 and not record.get("extended_from")
             }
             if not runs:
@@ -333,19 +334,11 @@ def main() -> None:
     args.jobs = args.jobs or 1
     args.runs_dir = args.runs_dir or compare.ROOT / "runs" / "compare"
     if args.run:
-        done = compare.recorded() | {
-            compare.run_name(record["variant"], record["scenario"], N_AGENTS, record["seed"])
-            for record, _ in screen_records()
-        }
-        pending = [
-            (variant, scenario, N_AGENTS, seed, SCREEN_FRAMES)
-            for scenario in args.scenarios
-            for variant in args.candidates
-            for seed in args.seeds
-            if not _has_run(done, variant, scenario, seed)
-        ]
+        pending = pending_runs(args.candidates, args.scenarios, args.seeds, screen_records())
         print(f"{len(pending)} pending screen runs")
-        failed = compare.run_pending(pending, args.runs_dir.resolve(), [], False, args.jobs)
+        # absolute(), not resolve(), as compare.py: a runs folder linked into the checkout is
+        # recorded as the repository-relative path it was given.
+        failed = compare.run_pending(pending, args.runs_dir.absolute(), [], False, args.jobs)
         if failed:
             print(f"{len(failed)} runs failed: {', '.join(failed)}")
     rows = screen_rows(screen_records(), tuple(args.seeds))
@@ -354,6 +347,36 @@ def main() -> None:
     path = write_result("screen.json", {"frames": SCREEN_FRAMES, "rows": rows})
     print(page)
     print(f"wrote {path} and {RESULTS / 'screen.md'}")
+
+
+def pending_runs(
+    candidates: list[str],
+    scenarios: list[str],
+    seeds: list[int],
+    records: list[tuple[dict, Path]],
+) -> list[tuple[str, str, int, int, int]]:
+    """The screen runs not yet recorded, as :func:`compare.run_pending` takes them.
+
+    Archived records count under their variant's current name, at their own team size and
+    budget: a run of another size, or a probe shorter than the screen, is not the screen's.
+    """
+    done = compare.recorded() | {
+        compare.run_name(
+            record["variant"],
+            record["scenario"],
+            record["n_agents"],
+            record["seed"],
+            record["frames"],
+        )
+        for record, _ in records
+    }
+    return [
+        (variant, scenario, N_AGENTS, seed, SCREEN_FRAMES)
+        for scenario in scenarios
+        for variant in candidates
+        for seed in seeds
+        if not _has_run(done, variant, scenario, seed)
+    ]
 
 
 def _has_run(done: set[str], variant: str, scenario: str, seed: int) -> bool:

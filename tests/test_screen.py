@@ -28,12 +28,13 @@ def test_screen_rows_read_rewards_and_escape_per_seed(tmp_path):
     fast = write_curves(tmp_path / "a", {500_000: -20.0, 1_000_000: -10.0, 1_500_000: -5.0})
     slow = write_curves(tmp_path / "b", {1_000_000: -19.0, 1_500_000: -15.0})
     stopped = write_curves(tmp_path / "c", {1_000_000: -18.0})
-    record = {"variant": "cdc", "scenario": "formation", "n_agents": 4}
+    record = {"variant": "cdc", "scenario": "formation", "n_agents": 4, "frames": 1_500_000}
     records = [
         ({**record, "seed": 1}, slow),
         ({**record, "seed": 0}, fast),
         ({**record, "seed": 2}, stopped),  # not a screen seed
         ({**record, "variant": "cdc-discrete", "seed": 0, "extended_from": "x"}, fast),
+        ({**record, "variant": "cdc-mean", "seed": 0, "frames": 300_000}, fast),  # a probe
     ]
     rows = screen.screen_rows(records, (0, 1))
     assert len(rows) == 1
@@ -56,7 +57,7 @@ def test_screen_report_names_the_seeds_it_shows_and_refuses_run_options_without_
     screen = load_screen()
     fast = write_curves(tmp_path / "a", {1_000_000: -10.0, 1_500_000: -5.0})
     record = {"variant": "cdc", "scenario": "formation", "n_agents": 4, "seed": 2}
-    rows = screen.screen_rows([(record, fast)], (2,))
+    rows = screen.screen_rows([({**record, "frames": 1_500_000}, fast)], (2,))
     assert "Seeds [2]; each" in screen.markdown(rows, (2,))
 
     def reached_the_report():
@@ -68,3 +69,21 @@ def test_screen_report_names_the_seeds_it_shows_and_refuses_run_options_without_
         with pytest.raises(SystemExit):
             screen.main()
         assert "chooses what --run trains; add --run" in capsys.readouterr().err
+
+
+def test_a_run_of_another_size_or_a_short_probe_is_not_the_screens(tmp_path, monkeypatch):
+    screen = load_screen()
+    monkeypatch.setattr(screen.compare, "recorded", set)
+    record = {"scenario": "line", "seed": 0}
+    records = [
+        ({**record, "variant": "cdc-deep-phis", "n_agents": 10, "frames": 1_500_000}, tmp_path),
+        ({**record, "variant": "cdc-tanh-q-head", "n_agents": 4, "frames": 300_000}, tmp_path),
+        ({**record, "variant": "cdc-discrete", "n_agents": 4, "frames": 1_500_000}, tmp_path),
+        ({**record, "variant": "cdc-relu-q-head", "n_agents": 4, "frames": 2_500_000}, tmp_path),
+    ]
+    candidates = ["cdc-deep-phis", "cdc-tanh-q-head", "cdc-discrete", "cdc-relu-q-head"]
+    pending = screen.pending_runs(candidates, ["line"], [0], records)
+    assert pending == [
+        ("cdc-deep-phis", "line", 4, 0, 1_500_000),
+        ("cdc-tanh-q-head", "line", 4, 0, 1_500_000),
+    ]
