@@ -14,8 +14,11 @@ import argparse
 import re
 from pathlib import Path
 
+from torchrl_cdc.training.checkpoint import save_text
+
 RESULTS = Path(__file__).resolve().parent / "results"
-ABSOLUTE_RUN_PATH = re.compile(r"(?<![\w.~-])/(?:[\w.-]+/)+?(?=runs/)")
+# Not inside a URL (https://host/.../runs/x) or a relative path: only a path starting at "/".
+ABSOLUTE_RUN_PATH = re.compile(r"(?<![\w.~:/-])/(?:[\w.-]+/)+?(?=runs/)")
 SUFFIXES = {".json", ".jsonl", ".md", ".csv"}
 
 
@@ -25,7 +28,11 @@ def relative(text: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="list the files, change nothing")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="change nothing; exit with status 1 if a file would change",
+    )
     args = parser.parse_args()
     changed = []
     for path in sorted(RESULTS.rglob("*")):
@@ -36,9 +43,13 @@ def main() -> None:
         if new != text:
             changed.append(path)
             if not args.check:
-                path.write_text(new)
+                save_text(path, new)
     verb = "would rewrite" if args.check else "rewrote"
     print(f"{verb} {len(changed)} files")
+    for path in changed:
+        print(f"  {path.relative_to(RESULTS.parent.parent)}")
+    if args.check and changed:
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":
