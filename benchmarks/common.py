@@ -17,6 +17,7 @@ import torch
 
 from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file, run_directory
+from torchrl_cdc.training.loggers import read_curves
 
 # This repository's results, as committed.
 COMMITTED_RESULTS = Path(__file__).resolve().parent / "results"
@@ -55,6 +56,16 @@ def clashing_flags(extra: list[str], owned: set[str]) -> list[str]:
 class DamagedRecords(ValueError):
     """A line of a ``runs.jsonl`` is not a run's record. A ``ValueError``, so that a grid's
     worker reports it as that run's failure; the scripts' entry points exit with it."""
+
+
+def eval_curve(curves_csv: Path, column: str = "eval/reward") -> dict[int, float]:
+    """``{frames: value}`` of ``column`` at a run's greedy evaluations in its ``curves.csv``, in
+    the order logged (evaluations without that column are left out)."""
+    return {
+        int(row["frames"]): float(row[column])
+        for row in read_curves(curves_csv)
+        if row["phase"] == "eval" and row.get(column)
+    }
 
 
 def read_records(path: Path) -> list[dict]:

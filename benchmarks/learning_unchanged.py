@@ -26,23 +26,18 @@ import sys
 from pathlib import Path
 
 from torchrl_cdc.training.cli import positive_int
-from torchrl_cdc.training.loggers import read_curves
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, result_file, write_result  # noqa: E402
+from common import RESULTS, eval_curve, result_file, write_result  # noqa: E402
 
 
-def eval_curve(run: str, frames: int, runs_dir: Path = RESULTS / "runs") -> dict[int, float]:
+def committed_curve(run: str, frames: int, runs_dir: Path = RESULTS / "runs") -> dict[int, float]:
     """``{frame: eval reward}`` of a committed run, up to ``frames``."""
     path = runs_dir / run / "curves.csv"
     if not path.is_file():
         raise FileNotFoundError(f"no committed curves for run {run!r} ({path} is missing)")
-    return {
-        int(row["frames"]): float(row["eval/reward"])
-        for row in read_curves(path)
-        if row["phase"] == "eval" and int(row["frames"]) <= frames
-    }
+    return {step: reward for step, reward in eval_curve(path).items() if step <= frames}
 
 
 def gap(first: dict[int, float], second: dict[int, float]) -> float:
@@ -55,7 +50,7 @@ def gap(first: dict[int, float], second: dict[int, float]) -> float:
 def compare(candidate: str, references: list[str], frames: int, runs_dir: Path) -> dict:
     if len(references) < 2:
         raise ValueError("seed noise needs at least two reference runs")
-    curves = {run: eval_curve(run, frames, runs_dir) for run in [candidate, *references]}
+    curves = {run: committed_curve(run, frames, runs_dir) for run in [candidate, *references]}
     same_seed = references[0]
     seed_gaps = {
         f"{a} vs {b}": gap(curves[a], curves[b]) for a, b in itertools.combinations(references, 2)

@@ -19,22 +19,15 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from torchrl_cdc.training.loggers import read_curves
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RECORDS, RESULTS, read_records, write_result  # noqa: E402
+from common import RECORDS, RESULTS, eval_curve, read_records, write_result  # noqa: E402
 
 
 def escape_frame(curves_csv: Path, threshold: float) -> int | None:
-    for row in read_curves(curves_csv):
-        if (
-            row["phase"] == "eval"
-            and row.get("eval/reward")
-            and float(row["eval/reward"]) > threshold
-        ):
-            return int(row["frames"])
-    return None
+    """The first evaluation whose greedy reward is above ``threshold``, or None."""
+    curve = eval_curve(curves_csv)
+    return next((frames for frames, reward in curve.items() if reward > threshold), None)
 
 
 def escape_frames(

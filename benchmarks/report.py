@@ -28,11 +28,10 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from common import RECORDS, RESULTS, DamagedRecords, read_records
+from common import RECORDS, RESULTS, DamagedRecords, eval_curve, read_records
 
 from torchrl_cdc.envs import METRICS, PRIMARY_METRIC
 from torchrl_cdc.training.checkpoint import save_text
-from torchrl_cdc.training.loggers import read_curves
 
 PAPER_CDC = {
     ("navigation", 3): "reward −39.16 ± 4.77, collisions 0.56 ± 0.19, distance 0.4 ± 1.66",
@@ -74,10 +73,6 @@ SUCCESS_TARGETS = {
     ("line", 10): 0.9,
 }
 PROTOCOL_SEEDS = 3
-
-
-def load_records() -> list[dict]:
-    return read_records(RECORDS)
 
 
 def mean_std(values: list[float]) -> str:
@@ -391,22 +386,17 @@ def ablation_target_lines(runs: dict[tuple[str, int, str], list[dict]]) -> list[
 MAIN_VARIANTS = ("cdc", *BASELINES)
 
 
-def eval_curve(run: dict, column: str = "eval/reward") -> dict[int, float]:
+def run_eval_curve(run: dict, column: str = "eval/reward") -> dict[int, float]:
+    """A recorded run's evaluations (:func:`common.eval_curve`); ``{}`` without its curves."""
     curves = RESULTS / "runs" / run["run"] / "curves.csv"
-    if not curves.exists():
-        return {}
-    return {
-        int(row["frames"]): float(row[column])
-        for row in read_curves(curves)
-        if row.get("phase") == "eval" and row.get(column)
-    }
+    return eval_curve(curves, column) if curves.exists() else {}
 
 
 def frames_to_success(run: dict, level: float = SUCCESS_LEVEL) -> str:
     """The first greedy evaluation's frame count at which the run's success reached ``level``
     (``"never"``; ``"no curve"`` without one on record): how fast it learns, where the final
     success of two weightings can tie."""
-    curve = eval_curve(run, "eval/success")
+    curve = run_eval_curve(run, "eval/success")
     if not curve:
         return "no curve"
     reached = [frames for frames, value in curve.items() if reaches(value, level)]
@@ -416,7 +406,7 @@ def frames_to_success(run: dict, level: float = SUCCESS_LEVEL) -> str:
 def _draw_band(axis, label: str, runs: list[dict], colour) -> bool:
     per_frame: dict[int, list[float]] = defaultdict(list)
     for run in runs:
-        for frames, reward in eval_curve(run).items():
+        for frames, reward in run_eval_curve(run).items():
             per_frame[frames].append(reward)
     # Only the frames every seed reached, so the mean is over the same seeds throughout.
     frames = sorted(f for f, values in per_frame.items() if len(values) == len(runs))
@@ -643,7 +633,7 @@ def main(argv: list[str] | None = None) -> None:
     for page, introduction in PAGES.items():
         check_replaceable(RESULTS / page, introduction)
     try:
-        records = load_records()
+        records = read_records(RECORDS)
     except DamagedRecords as error:
         raise SystemExit(str(error)) from None
     pages: dict[str, dict[tuple[str, int], dict[str, list[dict]]]] = {

@@ -25,12 +25,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import compare  # noqa: E402
-from common import COMMITTED_RESULTS, RESULTS, parse_records, write_result  # noqa: E402
+from common import COMMITTED_RESULTS, RESULTS, eval_curve, parse_records, write_result  # noqa: E402
 from plateau_escape import escape_frame  # noqa: E402
 
 from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
 from torchrl_cdc.training.cli import positive_int  # noqa: E402
-from torchrl_cdc.training.loggers import read_curves  # noqa: E402
 
 CANDIDATES: dict[str, tuple[str, str]] = {
     "cdc": (
@@ -207,10 +206,7 @@ def eval_reward_at(curves_csv: Path, frames: int, metric: str = "reward") -> flo
     earlier or its curves were not copied here)."""
     if not curves_csv.is_file():
         return None
-    for row in read_curves(curves_csv):
-        if row["phase"] == "eval" and int(row["frames"]) == frames and row.get(f"eval/{metric}"):
-            return float(row[f"eval/{metric}"])
-    return None
+    return eval_curve(curves_csv, f"eval/{metric}").get(frames)
 
 
 def screen_rows(records: list[tuple[dict, Path]], seeds: tuple[int, ...]) -> list[dict]:
