@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import re
 import statistics
 import sys
 from pathlib import Path
@@ -47,11 +48,30 @@ def gap(first: dict[int, float], second: dict[int, float]) -> float:
     return statistics.fmean(abs(first[f] - second[f]) for f in shared)
 
 
+def seed_of(run: str) -> int:
+    """The seed in a run's name (``cdc_formation_N4_s0``, ``..._s0_f1000000``)."""
+    found = re.search(r"_s(\d+)(?:_f\d+)?$", run)
+    if found is None:
+        raise ValueError(f"{run!r} is not a grid run's name (<variant>_<task>_N<n>_s<seed>)")
+    return int(found.group(1))
+
+
+def _rounded(value: float | None) -> float | None:
+    """3 decimals; a frame a reference did not evaluate stays missing (JSON null, not NaN)."""
+    return None if value is None else round(value, 3)
+
+
 def compare(candidate: str, references: list[str], frames: int, runs_dir: Path) -> dict:
     if len(references) < 2:
         raise ValueError("seed noise needs at least two reference runs")
-    curves = {run: committed_curve(run, frames, runs_dir) for run in [candidate, *references]}
     same_seed = references[0]
+    if seed_of(same_seed) != seed_of(candidate):
+        raise ValueError(
+            f"the first reference, {same_seed}, is not of {candidate}'s seed "
+            f"({seed_of(same_seed)} against {seed_of(candidate)}): the change would be measured "
+            "with another seed's noise in it"
+        )
+    curves = {run: committed_curve(run, frames, runs_dir) for run in [candidate, *references]}
     seed_gaps = {
         f"{a} vs {b}": gap(curves[a], curves[b]) for a, b in itertools.combinations(references, 2)
     }
@@ -63,8 +83,7 @@ def compare(candidate: str, references: list[str], frames: int, runs_dir: Path) 
         "references": references,
         "frames": frames,
         "eval_reward": {
-            str(f): {run: round(curves[run].get(f, float("nan")), 3) for run in curves}
-            for f in shared
+            str(f): {run: _rounded(curves[run].get(f)) for run in curves} for f in shared
         },
         "gap_to_same_seed_reference": round(change_gap, 3),
         "gaps_between_reference_seeds": {k: round(v, 3) for k, v in seed_gaps.items()},
