@@ -203,16 +203,24 @@ def summarise(results, args: argparse.Namespace) -> dict[str, Any]:
         trials.append(
             {
                 "config": dict(result.config),
+                "final_eval_reward": rewards[-1] if rewards else None,
                 "best_eval_reward": max(rewards) if rewards else None,
                 "frames_reached": int(result.metrics.get("frames", 0)) if result.metrics else 0,
                 "error": None if result.error is None else str(result.error).splitlines()[0],
             }
         )
-    finished = [t for t in trials if t["best_eval_reward"] is not None]
-    if not finished:
+    if all(t["final_eval_reward"] is None for t in trials):
         raise SystemExit("no trial reported an evaluation; see the errors above")
-    trials.sort(key=lambda t: -1e9 if t["best_eval_reward"] is None else t["best_eval_reward"])
-    trials.reverse()
+    # As ASHA judged them: the trials it let train longest first, then by their last
+    # evaluation (the maximum of a noisy history would favour a trial that spiked once).
+    trials.sort(
+        key=lambda t: (
+            t["final_eval_reward"] is not None,
+            t["frames_reached"],
+            t["final_eval_reward"] or 0.0,
+        ),
+        reverse=True,
+    )
     best = trials[0]
     command = shlex.join(
         [
@@ -231,8 +239,9 @@ def markdown(summary: dict[str, Any], args: argparse.Namespace) -> str:
     lines = [
         f"# CDC hyperparameter search: {args.scenario}, N = {args.n_agents}",
         "",
-        f"Written by `python benchmarks/sweep.py` ({args.samples} trials, ASHA on the greedy "
-        f"evaluation reward, up to {args.frames:,} frames, seed {args.seed}).",
+        f"Written by `python benchmarks/sweep.py` ({len(summary['trials'])} trials, ASHA on "
+        f"the greedy evaluation reward, up to {args.frames:,} frames, seed {args.seed}); "
+        "ranked by frames reached, then by the last evaluation.",
         "",
         "Best configuration:",
         "",
@@ -240,17 +249,16 @@ def markdown(summary: dict[str, Any], args: argparse.Namespace) -> str:
         summary["best_command"],
         "```",
         "",
-        "| " + " | ".join(names) + " | best eval reward | frames reached |",
-        "|" + "---|" * (len(names) + 2),
+        "| " + " | ".join(names) + " | frames reached | last eval reward | best eval reward |",
+        "|" + "---|" * (len(names) + 3),
     ]
     for trial in summary["trials"]:
         cells = [f"{trial['config'][name]:.3g}" for name in names]
-        reward = trial["best_eval_reward"]
-        lines.append(
-            "| "
-            + " | ".join(cells)
-            + f" | {'–' if reward is None else f'{reward:.2f}'} | {trial['frames_reached']:,} |"
-        )
+        rewards = [
+            "–" if trial[key] is None else f"{trial[key]:.2f}"
+            for key in ("final_eval_reward", "best_eval_reward")
+        ]
+        lines.append("| " + " | ".join([*cells, f"{trial['frames_reached']:,}", *rewards]) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -235,3 +235,36 @@ def test_a_sweep_trial_restarted_in_its_folder_continues_its_run(tmp_path, monke
     sweep.trainable({"lr_actor": 1e-4}, fixed)
     assert (tmp_path / "run" / "eval.json").is_file()
     assert [r["frames"] for r in reported][:2] == [1000, 2000]
+
+
+def test_the_sweeps_best_trial_is_the_longest_trained_by_its_last_evaluation():
+    # No Ray needed: summarise reads what Tune's results hold.
+    import argparse
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    sweep = load("sweep")
+
+    def trial(lr: float, rewards: list[float]):
+        history = pd.DataFrame({"eval_reward": rewards})
+        frames = 100_000 * len(rewards)
+        return SimpleNamespace(
+            config={"lr_actor": lr},
+            metrics_dataframe=history,
+            metrics={"frames": frames},
+            error=None,
+        )
+
+    results = [
+        trial(1e-3, [-20.0, -5.0, -12.0]),  # spiked once, ends behind
+        trial(2e-3, [-20.0, -9.0, -8.0]),
+        trial(3e-3, [-4.0]),  # ASHA stopped it at its first rung
+        SimpleNamespace(config={"lr_actor": 4e-3}, metrics_dataframe=None, metrics={}, error=None),
+    ]
+    args = argparse.Namespace(scenario="formation", n_agents=4, extra=[])
+    summary = sweep.summarise(results, args)
+    ranked = [(t["config"]["lr_actor"], t["final_eval_reward"]) for t in summary["trials"]]
+    assert ranked == [(2e-3, -8.0), (1e-3, -12.0), (3e-3, -4.0), (4e-3, None)]
+    assert summary["trials"][1]["best_eval_reward"] == -5.0
+    assert "--lr-actor 0.002" in summary["best_command"]
