@@ -7,8 +7,8 @@ Data: Formation N = 4, ``--envs`` episodes of 100 steps from each of two behavio
 actions (what the replay buffer holds at the start) and the shipped Formation policy with the
 training noise (Gaussian, sigma 0.3: what it holds late). A fifth of each behaviour's episodes is
 held out. Each of an episode's first 50 steps is labelled with its discounted return over the 50
-steps after it. Writes the JSON (command, code version, errors per shape, step and seed) and a
-Markdown table beside it (``.md``).
+steps from it (that one included). Writes the JSON (command, code version, errors per shape, step
+and seed) and a Markdown table beside it (``.md``).
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
         "the returns' variance (1 = predicting the mean), after each number of Adam steps "
         f"(batch 1024, lr 1e-3); mean over initialisation seeds {args.seeds}, then each seed. "
         f"{args.envs} episodes per behaviour, a fifth held out; each of an episode's first 50 "
-        "steps labelled with its discounted return (gamma 0.95) over the 50 steps after it.\n"
+        "steps labelled with its discounted return (gamma 0.95) over the 50 steps from it.\n"
     )
     print(write_page(path, header + table(results, report_at)).read_text())
     return results

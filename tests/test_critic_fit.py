@@ -27,8 +27,35 @@ def test_collected_values_keep_the_first_steps_with_the_whole_lookahead():
     assert data.observation.shape == (4 * 2, 3, 6) and data.action.shape == (4 * 2, 3, 2)
     assert data.value.shape == (4 * 2,)
     assert (data.value < 0).all()  # Formation's reward is minus a distance
-    with pytest.raises(ValueError, match="keep"):
-        collect_values(env, None, steps=6, gamma=0.9, keep=7)
+    for keep in (6, 7):  # no step left to look ahead
+        with pytest.raises(ValueError, match="keep"):
+            collect_values(env, None, steps=6, gamma=0.9, keep=keep)
+
+
+def test_every_label_sums_the_same_number_of_steps_ahead():
+    class Rewards:
+        """An env stand-in whose team reward is 1 at every step."""
+
+        def rollout(self, steps, policy, break_when_any_done):
+            from tensordict import TensorDict
+
+            reward = torch.ones(2, steps, 3, 1)
+            zeros = torch.zeros(2, steps, 3, 2)
+            agents = {"observation": zeros, "action": zeros}
+            return TensorDict(
+                {"agents": agents, "next": {"agents": {"reward": reward}}}, batch_size=[2, steps]
+            )
+
+    data = collect_values(Rewards(), None, steps=6, gamma=0.5, keep=2)
+    # Four steps ahead from each kept step: 1 + 0.5 + 0.25 + 0.125, whatever the step.
+    torch.testing.assert_close(data.value, torch.full((4,), 1.875))
+
+
+def test_the_held_out_rows_are_whole_episodes():
+    observation, action = torch.zeros(7 * 50, 3, 4), torch.zeros(7 * 50, 3, 2)
+    data = ValueDataset(observation, action, torch.arange(7 * 50.0), episode_length=50)
+    train, test = data.split(held_out=0.2)
+    assert len(train.value) == 6 * 50 and len(test.value) == 50  # 5.6 episodes rounds to 6
 
 
 def test_every_shape_learns_a_value_that_is_a_sum_over_agents():

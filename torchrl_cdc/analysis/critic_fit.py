@@ -3,10 +3,10 @@
 The critic's input encoder and its Q head decide whether CDC leaves the reward plateau within the
 paper's budget (the learning-efficiency screen). This isolates the critic from the rest of the
 learning loop: transitions from a fixed behaviour policy, each labelled with its Monte-Carlo
-return-to-go ``G_t = sum_k gamma^k r_{t+k}`` over a fixed number of steps ahead, and each critic
-shape regressed on them from the same initialisation seeds, with Adam at the paper's critic learning
-rate. Reported: the held-out mean squared error over the variance of ``G`` (1 is the error of
-predicting the mean) after a number of steps.
+return ``G_t = sum_{k < H} gamma^k r_{t+k}`` over the same number ``H`` of steps ahead, and
+each critic shape regressed on them from the same initialisation seeds, with Adam at the paper's
+critic learning rate. Reported: the held-out mean squared error over the variance of ``G`` (1
+is the error of predicting the mean) after a number of steps.
 
 Regression on Monte-Carlo returns is not TD learning: it measures how fast a shape can
 represent the value, not the bootstrapped targets' own dynamics.
@@ -35,18 +35,24 @@ CRITIC_SHAPES: dict[str, dict] = {
 
 @dataclass
 class ValueDataset:
-    """Joint observations ``[M, N, obs]``, actions ``[M, N, act]`` and returns-to-go ``[M]``."""
+    """Joint observations ``[M, N, obs]``, actions ``[M, N, act]`` and returns ``[M]``, ordered
+    episode-major, ``episode_length`` rows per episode."""
 
     observation: torch.Tensor
     action: torch.Tensor
     value: torch.Tensor
+    episode_length: int = 1
 
     def split(self, held_out: float) -> tuple[ValueDataset, ValueDataset]:
-        """Split by rows (rows are ordered env-major, so the held-out rows are whole episodes)."""
-        cut = int(len(self.value) * (1 - held_out))
-        first = ValueDataset(self.observation[:cut], self.action[:cut], self.value[:cut])
-        rest = ValueDataset(self.observation[cut:], self.action[cut:], self.value[cut:])
-        return first, rest
+        """The last ``held_out`` share of the episodes, whole, against the rest."""
+        episodes = len(self.value) // self.episode_length
+        cut = round(episodes * (1 - held_out)) * self.episode_length
+        return self._rows(slice(None, cut)), self._rows(slice(cut, None))
+
+    def _rows(self, rows: slice) -> ValueDataset:
+        return ValueDataset(
+            self.observation[rows], self.action[rows], self.value[rows], self.episode_length
+        )
 
 
 def returns_to_go(reward: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -64,20 +70,25 @@ def collect_values(
     keep: int,
 ) -> ValueDataset:
     """``steps``-long episodes of ``policy`` (uniform random actions if ``None``); the first
-    ``keep`` steps of each, labelled with their return-to-go under the team reward.
+    ``keep`` steps of each, labelled with the discounted team reward of the ``steps - keep``
+    steps from it, ``G_t - gamma^H G_{t+H}`` with ``H = steps - keep``.
 
-    With ``steps - keep`` steps left after the last kept one, every label sees the same
-    discounted horizon, close to the infinite one the TD-trained critic bootstraps to (the
-    critic does not see the time, so a return cut by the episode's end would be noise to it).
+    Every label sees the same horizon (the critic does not see the time, so a return cut
+    shorter for later steps would be noise to it); with ``gamma^H`` small it is close to the
+    infinite one the TD-trained critic bootstraps to.
     """
-    if not 0 < keep <= steps:
-        raise ValueError(f"keep must be in 1..{steps}, got {keep}")
+    if not 0 < keep < steps:
+        raise ValueError(
+            f"keep must be in 1..{steps - 1} (steps are left to look ahead), got {keep}"
+        )
     rollout = env.rollout(steps, policy, break_when_any_done=False)
     reward = rollout.get(("next", *AGENTS.reward))[..., 0, 0]  # [B, T]: the team's reward
-    value = returns_to_go(reward, gamma)[:, :keep]
+    to_go = returns_to_go(reward, gamma)
+    window = steps - keep
+    value = to_go[:, :keep] - gamma**window * to_go[:, window : window + keep]
     observation = rollout.get(AGENTS.observation)[:, :keep]
     action = rollout.get(AGENTS.action)[:, :keep]
-    return ValueDataset(observation.flatten(0, 1), action.flatten(0, 1), value.flatten())
+    return ValueDataset(observation.flatten(0, 1), action.flatten(0, 1), value.flatten(), keep)
 
 
 def fit_critic(
