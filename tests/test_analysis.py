@@ -273,8 +273,12 @@ def test_team_size_transfer_script(runs, tmp_path):
         metrics = row["metrics"]
         assert metrics["farthest_distance"] == metrics["distance"]
         assert 0 < metrics["farthest_distance"]["mean"] < 2 * math.sqrt(2) + 0.5
+    # Pack's table leads with the paper's farthest distance; Formation's with the target
+    # distance (0 is perfect), not the nearest-landmark one (0.5 is perfect there).
     table = out.with_suffix(".md").read_text()
-    assert "| # agents | farthest_distance |" in table
+    assert "| # agents | farthest_distance | targets_caught |" in table
+    assert "| # agents | farthest_target_distance | success |" in table
+    assert table.count("farthest_distance") == 1
 
 
 @pytest.mark.parametrize("continuous", [True, False])

@@ -123,9 +123,11 @@ def transfer_table_markdown(report: dict[str, Any], digits: int = 2) -> str:
     """A :func:`team_size_transfer` report in the layout of the paper's appendix table."""
     names = list(report["results"][0]["metrics"])
     order = ["farthest_distance", "farthest_target_distance", "success", "targets_caught"]
-    # Pack's "distance" is the farthest-agent distance already shown first.
-    hidden = {"distance"} if report["scenario"] == "pack" else set()
-    columns = [n for n in order if n in names] + [
+    # Pack's "distance" is the farthest-agent distance already shown first. Elsewhere the
+    # distance to the nearest landmark has no good direction (0.5 is perfect on Formation, and
+    # a Line team bunched at the ends scores low); the target distance stands in (JSON: both).
+    hidden = {"distance"} if report["scenario"] == "pack" else {"farthest_distance"}
+    columns = [n for n in order if n in names and n not in hidden] + [
         n for n in names if n not in order and n not in hidden
     ]
     lines = [
