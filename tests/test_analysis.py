@@ -278,7 +278,8 @@ def test_team_size_transfer_script(runs, tmp_path):
     table = out.with_suffix(".md").read_text()
     assert "| # agents | farthest_distance | targets_caught |" in table
     assert "| # agents | farthest_target_distance | success |" in table
-    assert table.count("farthest_distance") == 1
+    headers = [line for line in table.splitlines() if line.startswith("| # agents")]
+    assert ["farthest_distance |" in header for header in headers] == [False, True]
 
 
 @pytest.mark.parametrize("continuous", [True, False])
