@@ -240,12 +240,24 @@ def test_analyse_pack_marks_leaders(runs, tmp_path):
     assert graph["leaders"] == [0, 1] and graph["scenario"] == "pack"
     assert len(list((out / "frames").glob("*.png"))) == 3
     assert not (out / "episode_0.gif").exists()
-    # A redraw leaves no GIF of another episode (or checkpoint) beside its graph.json.
-    (out / "episode_1.gif").write_bytes(b"GIF89a")
-    script.main(
-        [str(runs["pack"]), "--episodes", "2", "--max-steps", "3", "--no-gif", "--out", str(out)]
+    assert graph["complete"] is True
+    # A redraw of another episode leaves no GIF of the one drawn before beside its graph.json;
+    # a GIF this tool did not draw there (evaluate.py --gif, say) stays.
+    common = [str(runs["pack"]), "--episodes", "2", "--max-steps", "3", "--out", str(out)]
+    script.main([*common, "--episode", "1"])
+    assert (out / "episode_1.gif").is_file()
+    (out / "episode_5.gif").write_bytes(b"GIF89a")
+    script.main([*common, "--no-gif"])
+    assert sorted(p.name for p in out.glob("episode_*.gif")) == ["episode_5.gif"]
+    # An analysis stopped midway (after its first file) leaves a folder it redraws.
+    graph = json.loads((out / "graph.json").read_text())
+    started = ("run", "algorithm", "checkpoint", "n_agents", "drawn_episode")
+    (out / "graph.json").write_text(
+        json.dumps({**{k: graph[k] for k in started}, "complete": False})
     )
-    assert not list(out.glob("episode_*.gif"))
+    (out / "heatmap.png").unlink()
+    script.main([*common, "--no-gif"])
+    assert json.loads((out / "graph.json").read_text())["complete"] is True
 
 
 def test_team_size_transfer_script(runs, tmp_path):

@@ -30,6 +30,7 @@ from torchrl_cdc.analysis.centrality import (
 from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 from torchrl_cdc.envs import check_vmas_task
 from torchrl_cdc.envs.base import check_positive_int
+from torchrl_cdc.training.checkpoint import save_json
 from torchrl_cdc.training.run_loader import LoadedRun, load_run_configs
 
 __all__ = ["analyse_communication"]
@@ -99,18 +100,25 @@ def analyse_communication(
         max_steps=max_steps,
     )
     source = _source(run_dir, loaded, seed)
-    # Only once the run has loaded, so that a mistyped run folder is not created.
+    graph_json = out_dir / "graph.json"
+    drawn_before = (
+        json.loads(graph_json.read_text()).get("drawn_episode") if graph_json.is_file() else None
+    )
+    # Only once the run has loaded, so that a mistyped run folder is not created; graph.json
+    # at once, so that an analysis stopped midway leaves a folder it knows as its own.
     out_dir.mkdir(parents=True, exist_ok=True)
+    started = {**source, "n_agents": identity["n_agents"], "drawn_episode": episode}
+    save_json(graph_json, {**started, "complete": False})
     written: dict[str, Any] = {}
-    written.update(_write_frames(rollout, episode, out_dir, n_frames, gif, fps))
+    written.update(_write_frames(rollout, episode, out_dir, n_frames, gif, fps, drawn_before))
     mean_heat = rollout.mean_heat_kernel(episode)
     centrality = eigenvector_centrality(mean_heat)
     written.update(_write_graph_figures(rollout, episode, out_dir, mean_heat, centrality))
     degrees = {**source, **degree_statistics(rollout)}
     written.update(_write_degree_tables(rollout, loaded, run_dir, out_dir, degrees))
     graph = _graph_summary(rollout, episode, mean_heat, centrality)
-    (out_dir / "graph.json").write_text(json.dumps({**source, **graph}, indent=2) + "\n")
-    written["graph_json"] = str(out_dir / "graph.json")
+    save_json(graph_json, {**source, **graph, "complete": True})
+    written["graph_json"] = str(graph_json)
     return {"written": written, "degree_centrality": degrees}
 
 
@@ -174,8 +182,12 @@ def _write_frames(
     n_frames: int | None,
     gif: bool,
     fps: int,
+    drawn_before: int | None,
 ) -> dict[str, Any]:
-    """Figs. 4-5: the graph on the arena at a few steps, as PNG frames, a strip and a GIF."""
+    """Figs. 4-5: the graph on the arena at a few steps, as PNG frames, a strip and a GIF.
+
+    ``drawn_before``: the episode an earlier analysis in ``out_dir`` drew, whose GIF goes.
+    """
     plots = _plots()
     steps = plots.frame_steps(int(rollout.lengths[episode]), n_frames)
     written: dict[str, Any] = {}
@@ -190,9 +202,11 @@ def _write_frames(
     animation = out_dir / f"episode_{episode}.gif"
     if gif:
         written["gif"] = str(plots.save_gif(rollout, episode, animation, fps=fps))
-    # Likewise a GIF of another episode, or of this one by an earlier checkpoint.
-    for stale in set(out_dir.glob("episode_*.gif")) - ({animation} if gif else set()):
-        stale.unlink()
+    # Likewise the earlier analysis's GIF of another episode (of this one, it was redrawn);
+    # other GIFs in the folder are not this tool's.
+    earlier = out_dir / f"episode_{drawn_before}.gif"
+    if drawn_before is not None and not (gif and earlier == animation):
+        earlier.unlink(missing_ok=True)
     return written
 
 
