@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 
+from torchrl_cdc.envs import SCENARIO_CLASSES
 from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file, run_directory
 from torchrl_cdc.training.loggers import read_curves
@@ -40,6 +41,22 @@ def results_folder() -> Path:
 RESULTS = results_folder()
 # One line per finished grid run, appended by compare.py and read by report.py.
 RECORDS = RESULTS / "runs.jsonl"
+
+
+BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
+# The paper's training episodes (Section 4.2): 50,000 for the basic Formation, Line and Pack,
+# 100,000 for the basic Navigation, 30,000 for every scalable version.
+BASIC_EPISODES = {"navigation": 100_000, "formation": 50_000, "line": 50_000, "pack": 50_000}
+SCALABLE_EPISODES = 30_000
+
+
+def default_frames(scenario: str, n_agents: int) -> int:
+    """The paper's budget in frames: its episodes times the task's horizon (25 steps on
+    Navigation, 50 elsewhere), so 2.5M at the basic sizes, 1.5M at the scalable ones and 750k
+    for Navigation N = 10."""
+    basic = n_agents <= BASIC_SIZE[scenario]
+    episodes = BASIC_EPISODES[scenario] if basic else SCALABLE_EPISODES
+    return episodes * SCENARIO_CLASSES[scenario].horizon
 
 
 def clashing_flags(extra: list[str], owned: set[str]) -> list[str]:

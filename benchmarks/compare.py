@@ -53,15 +53,16 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from common import (
+    BASIC_SIZE,
     RECORDS,
     RESULTS,
     DamagedRecords,
     clashing_flags,
+    default_frames,
     parse_records,
     read_records,
 )
 
-from torchrl_cdc.envs import SCENARIO_CLASSES
 from torchrl_cdc.training.checkpoint import save_policy
 from torchrl_cdc.training.cli import positive_int
 from torchrl_cdc.training.run_lock import RunClaimed
@@ -241,20 +242,6 @@ VARIANTS.update(
         for name in PAPER_SCHEDULE_ROWS
     }
 )
-BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
-# The paper's training episodes (Section 4.2): 50,000 for the basic Formation, Line and Pack,
-# 100,000 for the basic Navigation, 30,000 for every scalable version.
-BASIC_EPISODES = {"navigation": 100_000, "formation": 50_000, "line": 50_000, "pack": 50_000}
-SCALABLE_EPISODES = 30_000
-
-
-def default_frames(scenario: str, n_agents: int) -> int:
-    """The paper's budget in frames: its episodes times the task's horizon (25 steps on
-    Navigation, 50 elsewhere), so 2.5M at the basic sizes, 1.5M at the scalable ones and 750k
-    for Navigation N = 10."""
-    basic = n_agents <= BASIC_SIZE[scenario]
-    episodes = BASIC_EPISODES[scenario] if basic else SCALABLE_EPISODES
-    return episodes * SCENARIO_CLASSES[scenario].horizon
 
 
 def run_name(

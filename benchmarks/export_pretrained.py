@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -31,15 +32,27 @@ def export(run_dir: Path, name: str, force: bool = False) -> Path:
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
         # A path would land outside the package's list of shipped policies.
         raise ValueError(f"name must be a plain folder name such as formation_N4, got {name!r}")
+    if not (run_dir / "config.json").is_file():
+        raise FileNotFoundError(f"{run_dir} has no config.json: its policy could not be rebuilt")
     report = json.loads((run_dir / "eval.json").read_text())
     folder = PRETRAINED_DIR / name
     if folder.exists() and not force:
         raise FileExistsError(f"{folder} exists (a shipped policy); --force replaces it")
-    # The weights first: a policy with non-finite weights leaves no half-written folder.
-    save_policy(run_dir / "checkpoints" / "best.pt", folder / "checkpoints" / "best.pt")
-    # Machine paths (the run's --out) are not shipped.
-    (folder / "config.json").write_text(relative((run_dir / "config.json").read_text()))
-    (folder / "eval.json").write_text(relative(json.dumps(report, indent=2) + "\n"))
+    # Built beside it and moved into place whole: a failure (non-finite weights, say) leaves
+    # the shipped folder as it was, and a replaced one keeps no file of the old.
+    partial = folder.with_name(folder.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        save_policy(run_dir / "checkpoints" / "best.pt", partial / "checkpoints" / "best.pt")
+        # Machine paths (the run's --out) are not shipped.
+        (partial / "config.json").write_text(relative((run_dir / "config.json").read_text()))
+        (partial / "eval.json").write_text(relative(json.dumps(report, indent=2) + "\n"))
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    if folder.exists():
+        shutil.rmtree(folder)
+    partial.rename(folder)
     return folder
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import result_file, write_result  # noqa: E402
+from common import default_frames, result_file, write_result  # noqa: E402
 
 from torchrl_cdc.algorithms import (  # noqa: E402
     CDCConfig,
@@ -118,7 +118,10 @@ def main() -> None:
             "runs_frames_per_second": runs,
             "maddpg_reference_median_frames_per_second": statistics.median(reference),
             "ratio_cdc_to_maddpg": round(median / statistics.median(reference), 3),
-            "paper_budget_minutes_at_median": round(2_500_000 / median / 60, 1),
+            "paper_budget_frames": default_frames(args.scenario, n_agents),
+            "paper_budget_minutes_at_median": round(
+                default_frames(args.scenario, n_agents) / median / 60, 1
+            ),
             "target_frames_per_second": TARGET_FPS.get(n_agents),
             "meets_target": median >= TARGET_FPS[n_agents] if n_agents in TARGET_FPS else None,
             "precision": headline,

@@ -28,7 +28,19 @@ def test_an_exported_run_loads_by_name_with_its_policy_alone(tmp_path, monkeypat
     folder = exporter.export(run, "tiny_formation")
     with pytest.raises(FileExistsError, match="--force replaces it"):
         exporter.export(run, "tiny_formation")
+    (folder / "notes.txt").write_text("from the policy shipped before")
     assert exporter.export(run, "tiny_formation", force=True) == folder
+    assert not (folder / "notes.txt").exists()  # replaced whole
+    # A failed export leaves the shipped policy as it was, and no partial folder.
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(run, broken)
+    (broken / "config.json").unlink()
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        exporter.export(broken, "tiny_formation", force=True)
+    assert sorted(p.name for p in shipped.iterdir()) == ["tiny_formation"]
+    assert (folder / "checkpoints" / "best.pt").is_file()
     for bad_name in ("../outside", "pretrained/nested", str(tmp_path / "abs"), ""):
         with pytest.raises(ValueError, match="plain folder name"):
             exporter.export(run, bad_name)
