@@ -40,6 +40,7 @@ from common import write_result  # noqa: E402
 from torchrl_cdc.algorithms import CDCConfig, CDCRecipe, OffPolicySchedule  # noqa: E402
 from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
 from torchrl_cdc.envs import make_env  # noqa: E402
+from torchrl_cdc.training.cli import positive_int  # noqa: E402
 from torchrl_cdc.training.config import PRECISIONS, update_autocast  # noqa: E402
 from torchrl_cdc.training.run_loader import LoadedRun, load_run, make_run_env  # noqa: E402
 
@@ -77,7 +78,9 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--top", type=int, default=20)
     parser.add_argument("--precision", choices=PRECISIONS, default="float32")
-    parser.add_argument("--batch-sizes", type=int, nargs="+", help="time these instead")
+    parser.add_argument(
+        "--batch-sizes", type=positive_int, nargs="+", help="time these instead (two or more)"
+    )
     parser.add_argument("--run", type=Path, help="profile this trained run's update instead")
     args = parser.parse_args()
     # Refused rather than dropped: each would silently not apply to what is timed and written.
@@ -89,6 +92,8 @@ def main() -> None:
                 parser.error(f"--run profiles the run's own team size and batch: drop {flag}")
         if args.scenario != parser.get_default("scenario"):
             parser.error("--run profiles the run's own task: drop --scenario")
+    if args.batch_sizes is not None and len(set(args.batch_sizes)) < 2:
+        parser.error("--batch-sizes needs two sizes or more: the cost per row is a fitted slope")
     if args.run:
         profile_trained(args.run, args.updates, args.top)
         return

@@ -50,6 +50,8 @@ def test_profile_update_refuses_flags_it_would_ignore(monkeypatch, capsys):
         (["--run", "r", "--n-agents", "4"], "drop --n-agents"),
         (["--run", "r", "--batch-sizes", "8"], "drop --batch-sizes"),
         (["--run", "r", "--scenario", "line"], "drop --scenario"),
+        (["--batch-sizes", "512", "512"], "needs two sizes or more"),
+        (["--batch-sizes", "0", "8"], "must be at least 1"),
     ):
         monkeypatch.setattr("sys.argv", ["profile_update.py", *argv])
         with pytest.raises(SystemExit):
