@@ -512,3 +512,20 @@ def test_team_size_transfer_defaults_follow_the_trained_size(runs, tmp_path, mon
     (moved / "config.json").write_text(json.dumps(saved))
     with pytest.raises(ValueError, match="trained with 7 agents, which has no default"):
         transfer.team_size_transfer(moved)
+
+
+def test_frames_of_a_rollout_without_the_graph_draw_the_agents_alone(tmp_path):
+    import dataclasses
+
+    from torchrl_cdc.analysis.plots import save_frame_strip, save_frames, save_gif
+
+    steps, n_agents = 4, 3
+    positions = torch.rand(1, steps + 1, n_agents, 2)
+    targets = torch.zeros(1, steps, n_agents, dtype=torch.long)
+    rollout = dataclasses.replace(
+        _rollout_of(positions, targets, torch.tensor([steps])), heat_kernel=None
+    )
+    frames = save_frames(rollout, 0, tmp_path / "frames", [0, 3])
+    assert [p.name for p in frames] == ["frame_001.png", "frame_004.png"]
+    assert save_frame_strip(rollout, 0, tmp_path / "strip.png", [0, 3]).stat().st_size > 0
+    assert save_gif(rollout, 0, tmp_path / "episode.gif").stat().st_size > 0

@@ -194,6 +194,14 @@ def _draw_step(
     )
 
 
+def _weight_scale(rollout: CommunicationRollout, episode: int) -> float:
+    """The episode's largest message weight, which the edge widths are scaled by (0 for a
+    rollout recorded without the graph: the agents are drawn alone)."""
+    if rollout.heat_kernel is None:
+        return 0.0
+    return max_off_diagonal(rollout.episode_heat_kernel(episode))
+
+
 def save_frames(
     rollout: CommunicationRollout,
     episode: int,
@@ -205,13 +213,13 @@ def save_frames(
     """One PNG per step in ``steps`` (``frame_<t>.png``, ``t`` counted from 1)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    scale = max_off_diagonal(rollout.episode_heat_kernel(episode))
+    scale = _weight_scale(rollout, episode)
     paths = []
     for step in steps:
         figure = _new_figure(4.0, 4.0)
         ax = figure.add_subplot()
         _draw_step(ax, rollout, episode, step, scale)
-        _legend(ax, rollout.leaders)
+        _legend(ax, rollout.leaders, rollout.heat_kernel is not None)
         path = out_dir / f"frame_{step + 1:03d}.png"
         figure.savefig(path, dpi=dpi)
         paths.append(path)
@@ -227,7 +235,7 @@ def save_frame_strip(
     dpi: int = 100,
 ) -> Path:
     """The frames of ``steps`` side by side, as one row of paper Figs. 4-5."""
-    scale = max_off_diagonal(rollout.episode_heat_kernel(episode))
+    scale = _weight_scale(rollout, episode)
     figure = _new_figure(2.6 * len(steps), 3.0)
     for column, step in enumerate(steps):
         _draw_step(figure.add_subplot(1, len(steps), column + 1), rollout, episode, step, scale)
@@ -246,7 +254,7 @@ def save_gif(
     """An animated GIF of the episode's communication graph, one frame per step (the agents
     alone for a rollout recorded without the graph)."""
     graph = rollout.heat_kernel is not None
-    scale = max_off_diagonal(rollout.episode_heat_kernel(episode)) if graph else 0.0
+    scale = _weight_scale(rollout, episode)
     figure = _new_figure(4.0, 4.0)
     ax = figure.add_subplot()
     writer = PillowWriter(fps=fps)
