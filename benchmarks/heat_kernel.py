@@ -30,6 +30,7 @@ than the reference.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import statistics
 import subprocess
@@ -37,6 +38,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -57,6 +59,7 @@ from torchrl_cdc.modules.heat_kernel import (  # noqa: E402
     default_times,
 )
 from torchrl_cdc.training.cli import positive_int, run_directory  # noqa: E402
+from torchrl_cdc.training.run_loader import load_run_configs  # noqa: E402
 
 TARGET_MS = {4: 10.0, 10: 40.0}
 TARGET_SPEEDUP = 100.0
@@ -69,22 +72,34 @@ def sigmoid_graphs(batch: int, n: int, seed: int) -> torch.Tensor:
     return 0.5 * (s + s.mT)
 
 
+def run_kernel_settings(run_dir: Path) -> dict[str, Any]:
+    """The stable-time grid and delta the run's heat kernel was trained with."""
+    _, _, config, _ = load_run_configs(run_dir)
+    if getattr(config, "weighting", None) != "heat":
+        raise ValueError(f"{run_dir} does not weight with the stable heat kernel")
+    return config.weighting_kwargs()
+
+
 def trained_graphs(run_dir: Path, batch: int, seed: int, episodes: int) -> torch.Tensor:
-    """``batch`` strength matrices drawn from greedy episodes of the run's ``best.pt``."""
+    """``batch`` strength matrices drawn from the steps of greedy episodes of the run's
+    ``best.pt`` (not those after an episode's end)."""
     rollout, _ = rollout_run(run_dir, episodes=episodes)
     strength = rollout.rollout.get(AGENTS.connectivity).float()
-    n = strength.shape[-1]
-    strength = strength.reshape(-1, n, n)
+    within = torch.arange(strength.shape[1]) < rollout.lengths.unsqueeze(-1)  # [E, T]
+    strength = strength[within]
     pick = torch.randint(
         0, strength.shape[0], (batch,), generator=torch.Generator().manual_seed(seed)
     )
     return strength[pick].contiguous()
 
 
-def latest_stable_index(strength: torch.Tensor) -> dict[str, float]:
+def latest_stable_index(
+    strength: torch.Tensor, times: torch.Tensor | None = None, delta: float = DEFAULT_DELTA
+) -> dict[str, float]:
     """Quantiles over graphs of the largest grid index ``p_hat`` takes in the graph."""
     s = _prepare_strength(strength, None)
-    _, _, index, _ = _stable_selection(s, default_times(), DEFAULT_DELTA, None)
+    grid = default_times() if times is None else times
+    _, _, index, _ = _stable_selection(s, grid, delta, None)
     latest = index.flatten(1).amax(1).double()
     levels = torch.tensor([0.5, 0.9, 0.99, 1.0], dtype=torch.float64)
     return dict(zip(("median", "p90", "p99", "max"), torch.quantile(latest, levels).tolist()))
@@ -159,50 +174,50 @@ def parse_args() -> argparse.Namespace:
     return parser.parse_args()
 
 
-def time_fast_path(strength: torch.Tensor, weight: torch.Tensor, args: argparse.Namespace):
-    """``stable_heat_kernel`` forward+backward, forward only, and forward+backward on one thread."""
-    fast = summary(
-        time_ms(forward_backward(stable_heat_kernel, strength, weight), args.repeats, args.warmup)
-    )
-    forward = summary(time_ms(lambda s=strength: stable_heat_kernel(s), args.repeats, args.warmup))
+def time_fast_path(
+    kernel: Callable, strength: torch.Tensor, weight: torch.Tensor, args: argparse.Namespace
+):
+    """``kernel`` forward+backward, forward only, and forward+backward on one thread."""
+    fast = summary(time_ms(forward_backward(kernel, strength, weight), args.repeats, args.warmup))
+    forward = summary(time_ms(lambda s=strength: kernel(s), args.repeats, args.warmup))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    one_thread = summary(
-        time_ms(forward_backward(stable_heat_kernel, strength, weight), args.repeats, 1)
-    )
+    one_thread = summary(time_ms(forward_backward(kernel, strength, weight), args.repeats, 1))
     torch.set_num_threads(threads)
     return fast, forward, one_thread
 
 
-def time_reference(ref_strength: torch.Tensor, ref_weight: torch.Tensor, repeats: int) -> dict:
+def time_reference(
+    reference: Callable, ref_strength: torch.Tensor, ref_weight: torch.Tensor, repeats: int
+) -> dict:
     # Warm the reference's code paths on a few graphs: a full-size warm-up costs seconds.
-    forward_backward(reference_stable_heat_kernel, ref_strength[:8], ref_weight[:8])()
+    forward_backward(reference, ref_strength[:8], ref_weight[:8])()
     return summary(
         time_ms(
-            forward_backward(reference_stable_heat_kernel, ref_strength, ref_weight),
+            forward_backward(reference, ref_strength, ref_weight),
             repeats,
             warmup=0,
         )
     )
 
 
-def measure(strength: torch.Tensor, args: argparse.Namespace) -> tuple[dict, tuple]:
-    """Times one batch of graphs; returns its JSON entry and its table row."""
+def measure(
+    strength: torch.Tensor, args: argparse.Namespace, kernel_settings: dict[str, Any]
+) -> tuple[dict, tuple]:
+    """Times one batch of graphs with the kernel on ``kernel_settings`` (``times``, ``delta``;
+    empty: the defaults); returns its JSON entry and its table row."""
+    kernel = functools.partial(stable_heat_kernel, **kernel_settings)
+    reference_kernel = functools.partial(reference_stable_heat_kernel, **kernel_settings)
     n = strength.shape[-1]
     weight = torch.randn(args.batch, n, n, generator=torch.Generator().manual_seed(n))
-    fast, forward, one_thread = time_fast_path(strength, weight, args)
+    fast, forward, one_thread = time_fast_path(kernel, strength, weight, args)
 
     ref_batch = min(args.reference_batch, args.batch)
     ref_strength, ref_weight = strength[:ref_batch], weight[:ref_batch]
-    reference = time_reference(ref_strength, ref_weight, args.reference_repeats)
+    reference = time_reference(reference_kernel, ref_strength, ref_weight, args.reference_repeats)
     scale = args.batch / ref_batch
     reference_ms = reference["median_ms"] * scale
-    max_error = (
-        (stable_heat_kernel(ref_strength) - reference_stable_heat_kernel(ref_strength))
-        .abs()
-        .max()
-        .item()
-    )
+    max_error = (kernel(ref_strength) - reference_kernel(ref_strength)).abs().max().item()
     speedup = reference_ms / fast["median_ms"]
     target = TARGET_MS.get(n)
     result = {
@@ -284,20 +299,29 @@ def main() -> None:
         cases = {}
         for run in args.graphs_from:
             try:
-                cases[run.as_posix()] = trained_graphs(run, args.batch, args.seed, args.episodes)
+                settings = run_kernel_settings(run)
+                graphs = trained_graphs(run, args.batch, args.seed, args.episodes)
             except (ValueError, FileNotFoundError) as error:  # e.g. a run without a graph
                 raise SystemExit(f"--graphs-from {run}: {error}") from None
+            cases[run.as_posix()] = (graphs, settings)
     else:
         cases = {
-            f"n_agents={n}": sigmoid_graphs(args.batch, n, args.seed + n) for n in args.n_agents
+            f"n_agents={n}": (sigmoid_graphs(args.batch, n, args.seed + n), {})
+            for n in args.n_agents
         }
     results = {}
     rows = []
-    for name, strength in cases.items():
-        results[name], row = measure(strength, args)
+    for name, (strength, settings) in cases.items():
+        results[name], row = measure(strength, args, settings)
         if args.graphs_from:
             results[name]["n_agents"] = strength.shape[-1]
-            latest = results[name]["latest_p_hat_index_per_graph"] = latest_stable_index(strength)
+            results[name]["kernel"] = {
+                "time_step": float(settings["times"][0]),
+                "num_times": len(settings["times"]),
+                "delta": settings["delta"],
+            }
+            latest = latest_stable_index(strength, **settings)
+            results[name]["latest_p_hat_index_per_graph"] = latest
             print(f"{name}: latest p_hat index per graph {latest}")
         rows.append(row)
         print(f"{name}: done", file=sys.stderr)

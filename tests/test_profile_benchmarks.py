@@ -40,6 +40,16 @@ def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
     assert strength.shape == (16, 4, 4)
     latest = bench.latest_stable_index(strength)
     assert 0 <= latest["median"] <= latest["max"] < 300
+    # The kernel is timed on the grid and delta the run trained with, not the defaults.
+    import json
+
+    config = json.loads((run / "config.json").read_text())
+    config["algorithm_config"]["time_step"], config["algorithm_config"]["delta"] = 0.05, 0.1
+    (run / "config.json").write_text(json.dumps(config))
+    settings = bench.run_kernel_settings(run)
+    assert settings["delta"] == 0.1 and float(settings["times"][0]) == pytest.approx(0.05)
+    on_its_grid = bench.latest_stable_index(strength, **settings)
+    assert 0 <= on_its_grid["median"] <= on_its_grid["max"] < 300
 
 
 def test_profile_update_refuses_flags_it_would_ignore(monkeypatch, capsys):
