@@ -47,7 +47,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from common import result_file, write_result  # noqa: E402
-from test_heat_kernel import reference_stable_heat_kernel  # noqa: E402
+from heat_kernel_reference import reference_stable_heat_kernel  # noqa: E402
 
 from torchrl_cdc.analysis import rollout_run  # noqa: E402
 from torchrl_cdc.keys import AGENTS  # noqa: E402
@@ -280,7 +280,7 @@ def write(results: dict, args: argparse.Namespace, load_at_start: tuple) -> None
                 "loss": "sum(H * w) with a fixed random w, backward to the strengths",
                 "repeats": args.repeats,
                 "warmup": args.warmup,
-                "reference": "tests/test_heat_kernel.py::reference_stable_heat_kernel: 300 "
+                "reference": "tests/heat_kernel_reference.py::reference_stable_heat_kernel: 300 "
                 "float64 torch.matrix_exp calls, autograd through the selected entries",
                 "reference_repeats": args.reference_repeats,
                 "seed": args.seed,
