@@ -44,16 +44,22 @@ def test_the_protocol_budget_is_the_papers_episodes_times_the_horizon():
     assert compare.run_name("maddpg", "navigation", 10, 0, 1_500_000).endswith("_f1500000")
 
 
-def test_a_record_says_protocol_budget_for_the_frames_the_run_trained(tmp_path):
-    compare = load_compare()
-    compare.RESULTS = tmp_path / "results"
+def finished_formation_run(tmp_path: Path, frames: int, command: str) -> Path:
+    """``runs/cdc_formation_N10_s0`` with the eval.json of a finished run of ``frames``."""
     out = tmp_path / "runs" / "cdc_formation_N10_s0"
     out.mkdir(parents=True)
-    command = "train_cdc.py --scenario formation --n-agents 10 --seed 0 --frames 1000000"
-    report = {"algorithm": "cdc", "frames": 1_000_000, "command": command}
+    report = {"algorithm": "cdc", "frames": frames, "command": command}
     report |= {"train_seconds": 1.0, "frames_per_second": 1.0, "code_version": {}}
     report |= {"metrics": {}, "primary_metric": "success"}
     (out / "eval.json").write_text(json.dumps(report))
+    return out
+
+
+def test_a_record_says_protocol_budget_for_the_frames_the_run_trained(tmp_path):
+    compare = load_compare()
+    compare.RESULTS = tmp_path / "results"
+    command = "train_cdc.py --scenario formation --n-agents 10 --seed 0 --frames 1000000"
+    out = finished_formation_run(tmp_path, 1_000_000, command)
     script = str(ROOT / "examples" / "train_cdc.py")
     trained = {"run": out.name, "out": str(out), "extended_from": None, "wall_seconds": 1.0}
     trained["command"] = [sys.executable, script, *command.split()[1:]]
@@ -111,14 +117,9 @@ def test_an_interrupted_extension_still_names_its_shorter_run_when_resumed(tmp_p
 def test_a_resumed_run_records_the_command_that_started_it(tmp_path):
     compare = load_compare()
     compare.RESULTS = tmp_path / "results"
-    out = tmp_path / "runs" / "cdc_formation_N10_s0"
-    out.mkdir(parents=True)
     started = "train_cdc.py --scenario formation --n-agents 10 --seed 0 --frames 1500000"
     started += " --no-progress-bar --out runs/compare/cdc_formation_N10_s0"
-    report = {"algorithm": "cdc", "frames": 1_500_000, "command": started}
-    report |= {"train_seconds": 1.0, "frames_per_second": 1.0, "code_version": {}}
-    report |= {"metrics": {}, "primary_metric": "success"}
-    (out / "eval.json").write_text(json.dumps(report))
+    out = finished_formation_run(tmp_path, 1_500_000, started)
     script = str(ROOT / "examples" / "train_cdc.py")
     resumed = [sys.executable, script, "--resume", "runs/compare/cdc_formation_N10_s0"]
     resumed += ["--frames", "1500000", "--no-progress-bar"]
