@@ -6,9 +6,10 @@
 Each RUN_DIR is a trained run (CDC trained with 4 agents, as in the paper's appendix, or with
 10, the scalable sizes); its greedy policy is evaluated with every team size (by default 3 to 8
 for a 4-agent run, 6 to 16 for a 10-agent one) on ``--episodes`` episodes, reporting the
-farthest agent's distance to the landmark at the end of the episode (the paper's metric), and
-the task's own metrics (Formation: reward, time, success and the farthest agent's distance to
-its polygon vertex). See :mod:`torchrl_cdc.analysis.transfer` for the definitions.
+farthest agent's distance to the landmark at the end of the episode (the paper's metric, on
+Pack), and the task's own metrics (Formation and Line: reward, time, success and the farthest
+agent's distance to its matched target, which their tables lead with). See
+:mod:`torchrl_cdc.analysis.transfer` for the definitions.
 
 Writes ``benchmarks/results/team_size_transfer.json`` (``--out``) (command, code version, machine,
 the run directories and their checkpoints, every metric) and ``team_size_transfer.md`` (one table
@@ -104,9 +105,11 @@ def write(payload: dict, reports: list[dict], out: Path) -> None:
     save_json(out, payload)
     header = (
         "# Team-size transfer (paper Appendix A)\n\n"
-        "Greedy policies evaluated with other team sizes than they were trained with; "
-        "`farthest_distance` is the paper's metric (distance of the farthest agent to the "
-        "landmark at the end of the episode), mean ± std over episodes.\n\n"
+        "Greedy policies evaluated with other team sizes than they were trained with, mean ± "
+        "std over episodes. Pack: `farthest_distance` is the paper's metric (distance of the "
+        "farthest agent to the landmark at the end of the episode); Formation and Line: "
+        "`farthest_target_distance`, the farthest agent's distance to its matched target "
+        "(0 is perfect).\n\n"
         f"    {payload['command']}\n\n"
         f"Code: {payload['code_version']['commit']}"
         f"{' (uncommitted changes)' if payload['code_version']['dirty'] else ''}.\n\n"
