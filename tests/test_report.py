@@ -306,6 +306,18 @@ def test_the_committed_results_page_fits_200_lines():
     assert len(page.read_text().splitlines()) <= 200
 
 
+def test_every_link_of_the_committed_pages_resolves():
+    import re
+
+    results = ROOT / "benchmarks" / "results"
+    for name in ("README.md", "analyses.md", "other_budgets.md", "other_configurations.md"):
+        text = (results / name).read_text()
+        targets = re.findall(r"\]\(([^)#]+)\)", text)
+        assert targets, name
+        missing = [t for t in targets if not (results / t).exists()]
+        assert not missing, (name, missing)
+
+
 def test_report_refuses_arguments_instead_of_rewriting_the_pages(tmp_path, capsys):
     report = load_report(tmp_path)
     with pytest.raises(SystemExit):
