@@ -508,8 +508,7 @@ ANALYSES_PAGE = [
     "- Team-size transfer: from N = 4, [team_size_transfer.md](team_size_transfer.md); from",
     "  N = 10, Formation [seeds 0 and 1](team_size_transfer_N10.md) and",
     "  [seed 2](team_size_transfer_N10_s2.md), [Line](team_size_transfer_line_N10.md).",
-    "- Which critic shape fits a fixed behaviour's value fastest: [critic_fit.md](critic_fit.md)",
-    "  (labels summed to the rollout's end there: code before 3ee9a64).",
+    "- Which critic shape fits a fixed behaviour's value fastest: [critic_fit.md](critic_fit.md).",
     "",
 ]
 
