@@ -232,10 +232,11 @@ def rival_lines(
         # The verdict is the (success); the seeds and the reward beside it show when
         # one seed decides it or the reward disagrees.
         mine, theirs = (sorted(group, key=lambda run: run["seed"]) for group in (mine, theirs))
+        rival_by_seed = {run["seed"]: run for run in theirs}
         seed_wins = sum(
             ours["metrics"]["success"]["mean"]
-            > other["metrics"]["success"]["mean"] + FLOAT32_TOLERANCE
-            for ours, other in zip(mine, theirs)
+            > rival_by_seed[ours["seed"]]["metrics"]["success"]["mean"] + FLOAT32_TOLERANCE
+            for ours in mine
         )
         reward_word = compare_means(metric_values(mine, "reward"), metric_values(theirs, "reward"))
         lines.append(
