@@ -340,7 +340,7 @@ def test_baseline_episode_draws_without_a_graph(tmp_path, monkeypatch):
     # The heat-kernel benchmark needs graphs: a baseline is a clear error, not a traceback.
     bench = load_script("benchmarks/heat_kernel.py")
     monkeypatch.setattr("sys.argv", ["heat_kernel.py", "--graphs-from", str(out), "--no-write"])
-    with pytest.raises(SystemExit, match="MessageWeighting"):
+    with pytest.raises(SystemExit, match="does not weight with the stable heat kernel"):
         bench.main()
 
 
