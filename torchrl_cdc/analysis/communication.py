@@ -90,7 +90,7 @@ def analyse_communication(
     identity = {"algorithm": algorithm, "checkpoint": checkpoint}
     identity["n_agents"] = n_agents or train_config.n_agents
     own_folder = out_dir.resolve() == (run_dir / "analysis").resolve()
-    _check_same_analysis(out_dir / "graph.json", run_dir, identity, own_folder)
+    earlier = _check_same_analysis(out_dir / "graph.json", run_dir, identity, own_folder)
     rollout, loaded = rollout_run(
         run_dir,
         episodes=episodes,
@@ -101,9 +101,7 @@ def analyse_communication(
     )
     source = _source(run_dir, loaded, seed)
     graph_json = out_dir / "graph.json"
-    drawn_before = (
-        json.loads(graph_json.read_text()).get("drawn_episode") if graph_json.is_file() else None
-    )
+    drawn_before = earlier.get("drawn_episode")
     # Only once the run has loaded, so that a mistyped run folder is not created; graph.json
     # at once, so that an analysis stopped midway leaves a folder it knows as its own.
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -129,12 +127,13 @@ _ANALYSIS_IDENTITY = ("algorithm", "checkpoint", "n_agents")
 
 def _check_same_analysis(
     graph_json: Path, run_dir: Path, identity: dict[str, Any], own_folder: bool
-) -> None:
+) -> dict[str, Any]:
     """Refuse to draw over the analysis of another run, checkpoint or team size. The run's own
     ``analysis`` folder is its own whatever it records (an extended run's copy names the run
-    it was copied from); another folder must name the same run folder."""
+    it was copied from); another folder must name the same run folder. Returns the earlier
+    analysis's graph.json (empty if none)."""
     if not graph_json.is_file():
-        return
+        return {}
     old = json.loads(graph_json.read_text())
     same_run = own_folder or Path(old.get("run", "")).resolve() == run_dir.resolve()
     if not same_run or any(old.get(key) != identity[key] for key in _ANALYSIS_IDENTITY):
@@ -145,6 +144,7 @@ def _check_same_analysis(
             f"{identity['n_agents']} agents): pick another output folder, or remove that one "
             "to redraw it"
         )
+    return old
 
 
 def _source(run_dir: Path, loaded: LoadedRun, seed: int) -> dict[str, Any]:

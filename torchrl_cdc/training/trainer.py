@@ -122,7 +122,7 @@ def code_version(root: Path | None = None) -> dict[str, Any]:
             capture_output=True,
             text=True,
             check=True,
-        ).stdout.split()
+        ).stdout.splitlines()
         if Path(top).resolve() != root.resolve():
             # Installed as a package (site-packages inside someone's repository, a .venv in
             # this one): that repository's commit says nothing about this code.
