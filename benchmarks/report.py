@@ -602,16 +602,48 @@ def row_provenance(runs: list[dict]) -> str:
     )
 
 
-def paper_line(task: str, n_agents: int) -> list[str]:
+def evaluation_episodes(run: dict) -> int | None:
+    """How many greedy episodes the run's final evaluation averaged (its copied eval.json)."""
+    report = RESULTS / "runs" / run["run"] / "eval.json"
+    return json.loads(report.read_text())["episodes"] if report.is_file() else None
+
+
+def pooled_mean_std(runs: list[dict], metric: str) -> str:
+    """Mean ± population std over every evaluation episode of ``runs``, the paper's spread.
+
+    Each run stores its episodes' mean and population std, which is enough to pool them: the
+    pooled second moment is the episode-weighted mean of ``std² + mean²``.
+    """
+    counts = [evaluation_episodes(run) for run in runs]
+    if not runs or None in counts:
+        return "–"
+    total = sum(counts)
+    stats = [run["metrics"][metric] for run in runs]
+    mean = sum(n * s["mean"] for n, s in zip(counts, stats, strict=True)) / total
+    second = sum(n * (s["std"] ** 2 + s["mean"] ** 2) for n, s in zip(counts, stats, strict=True))
+    return f"{mean:.2f} ± {math.sqrt(max(second / total - mean**2, 0.0)):.2f}"
+
+
+def paper_line(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> list[str]:
     parts = []
     if (task, n_agents) in PAPER_CDC:
         parts.append(f"CDC {PAPER_CDC[(task, n_agents)]}")
     if (task, n_agents) in PAPER_MADDPG:
         parts.append(f"MADDPG {PAPER_MADDPG[(task, n_agents)]}")
-    # The paper's spread is over its 500 greedy episodes (5 seeds x 100); the tables' is over
-    # the seeds' means, so only the means compare.
-    heading = "Paper (Table 1, ± over its 500 episodes, ours over seeds)"
-    return [f"{heading}: {'; '.join(parts)}.", ""] if parts else []
+    if not parts:
+        return []
+    # The paper's spread is over its 500 greedy episodes (5 seeds x 100), the tables' over the
+    # seeds' means; pooling our runs' episodes gives the spread that compares with the paper's.
+    ours = [
+        f"{variant} ({sum(evaluation_episodes(run) or 0 for run in runs)} episodes) "
+        + ", ".join(f"{m} {pooled_mean_std(runs, m)}" for m in METRICS[task])
+        for variant, runs in sorted(by_variant.items())
+        if variant in ("cdc", "maddpg")
+    ]
+    lines = [f"Paper (Table 1, ± over its 500 episodes): {'; '.join(parts)}."]
+    if ours:
+        lines[0] += f" Ours, ± over all episodes: {'; '.join(ours)}."
+    return lines + [""]
 
 
 def task_section(
@@ -620,7 +652,7 @@ def task_section(
     """The task's table, the paper's numbers, the learning curves and each row's command."""
     metrics = METRICS[task]
     lines = [f"## {task.capitalize()} Control, N = {n_agents}", ""]
-    lines += paper_line(task, n_agents)
+    lines += paper_line(task, n_agents, by_variant)
     lines += [
         "| algorithm | seeds | frames | " + " | ".join(metrics) + " |",
         "|---|---|---|" + "---|" * len(metrics),

@@ -301,6 +301,31 @@ def test_heat_kernel_against_the_global_average_at_ten_agents(tmp_path):
     assert "  - heat kernel ahead of cdc-softmax: no run yet." in lines
 
 
+def test_the_paper_line_pools_our_episodes_like_the_paper(tmp_path):
+    # Two runs of unequal evaluations; the pooled spread must be the one over their episodes.
+    episodes = {0: torch.tensor([-1.0, -3.0] * 50), 1: torch.tensor([-3.5, -4.5] * 150)}
+    runs = []
+    for seed, values in episodes.items():
+        run = record("cdc", seed, 1.0)
+        stats = {"mean": values.mean().item(), "std": values.std(correction=0).item()}
+        run["metrics"] = {"reward": stats, "time": stats, "success": {"mean": 1.0, "std": 0.0}}
+        copy = tmp_path / "runs" / run["run"]
+        copy.mkdir(parents=True)
+        (copy / "eval.json").write_text(json.dumps({"episodes": len(values)}))
+        runs.append(run)
+    every = torch.cat(list(episodes.values()))
+    pooled = f"{every.mean():.2f} ± {every.std(correction=0):.2f}"
+    lines = write_records(tmp_path, [*runs, record("maddpg", 0, 0.0)])
+    paper = target_line(lines, "Paper (Table 1, ± over its 500 episodes): CDC reward −4.22")
+    assert f"Ours, ± over all episodes: cdc (400 episodes) reward {pooled}, time {pooled}" in paper
+    # The table's spread is over the seeds' means (-2 and -4); the episodes spread wider, and the
+    # mean weighs the longer evaluation more.
+    assert pooled == "-3.50 ± 1.09"
+    assert any(line.startswith("| cdc | 2 | 2,500,000 | -3.00 ± 1.00 |") for line in lines)
+    # A run whose evaluation was not copied cannot be pooled: no number is made up for it.
+    assert "maddpg (0 episodes) reward –, time –, success –." in paper
+
+
 def test_the_committed_results_page_fits_200_lines():
     page = ROOT / "benchmarks" / "results" / "README.md"
     assert len(page.read_text().splitlines()) <= 200
