@@ -20,6 +20,8 @@ from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file, run_directory
 from torchrl_cdc.training.loggers import read_curves
 
+# This checkout; committed results name the paths inside it relative to it.
+ROOT = Path(__file__).resolve().parents[1]
 # This repository's results, as committed.
 COMMITTED_RESULTS = Path(__file__).resolve().parent / "results"
 RESULTS_VARIABLE = "TORCHRL_CDC_RESULTS"
@@ -136,8 +138,19 @@ def machine() -> dict[str, Any]:
     }
 
 
+def repository_path(argument: str | Path) -> str:
+    """An absolute path inside this checkout as relative to it; any other argument as given.
+
+    Results are committed, so they never name where this machine keeps the checkout.
+    """
+    path = Path(argument)
+    if path.is_absolute() and path.is_relative_to(ROOT):
+        return path.relative_to(ROOT).as_posix()
+    return str(argument)
+
+
 def command() -> str:
-    return shlex.join(["python", *sys.argv])
+    return shlex.join(["python", *map(repository_path, sys.argv)])
 
 
 def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
@@ -212,7 +225,7 @@ def per_run_report(
     parser.add_argument("--episodes", type=int, default=episodes)
     parser.add_argument("--out", type=json_path, default=RESULTS / out_name)
     args = parser.parse_args(argv)
-    run_command = shlex.join(["python", f"benchmarks/{script}", *argv])
+    run_command = shlex.join(["python", f"benchmarks/{script}", *map(repository_path, argv)])
     rows = []
     for run_dir in args.run_dirs:
         try:

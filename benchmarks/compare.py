@@ -56,11 +56,13 @@ from common import (
     BASIC_SIZE,
     RECORDS,
     RESULTS,
+    ROOT,
     DamagedRecords,
     clashing_flags,
     default_frames,
     parse_records,
     read_records,
+    repository_path,
 )
 
 from torchrl_cdc.training.checkpoint import save_policy
@@ -68,7 +70,6 @@ from torchrl_cdc.training.cli import positive_int
 from torchrl_cdc.training.run_lock import RunClaimed
 from torchrl_cdc.training.run_lock import claim as claim_lock
 
-ROOT = Path(__file__).resolve().parents[1]
 # Written into a run that continues a shorter one (``--extend``), naming that run.
 EXTENDED_FROM = "extended_from.txt"
 
@@ -328,10 +329,15 @@ def train_run(
     command = training_command(variant, scenario, n_agents, seed, frames, extra)
     _check_same_flags(out, command)
     if (out / "config.json").exists() and not (out / "eval.json").exists():
-        command = [sys.executable, str(ROOT / "examples" / script), "--resume", _relative(str(out))]
+        command = [
+            sys.executable,
+            str(ROOT / "examples" / script),
+            "--resume",
+            repository_path(out),
+        ]
         command += ["--frames", str(frames), "--no-progress-bar"]
     else:
-        command += ["--out", _relative(str(out))]
+        command += ["--out", repository_path(out)]
     start = time.time()
     if not (out / "eval.json").exists():
         environment = dict(os.environ)
@@ -507,7 +513,7 @@ def make_record(
                 *(["--", *extra] if extra else []),
             ]
         ),
-        "command": shlex.join(["python", *map(_relative, trained["command"][1:])]),
+        "command": shlex.join(["python", *map(repository_path, trained["command"][1:])]),
         **_started_with(trained["command"], report),
     }
 
@@ -519,16 +525,8 @@ def _started_with(command: Sequence[str], report: dict) -> dict:
         return {}
     script, *flags = shlex.split(report["command"])
     return {
-        "started_with": shlex.join(["python", _relative(str(ROOT / "examples" / script)), *flags])
+        "started_with": shlex.join(["python", repository_path(ROOT / "examples" / script), *flags])
     }
-
-
-def _relative(argument: str) -> str:
-    """Paths inside the repository are recorded relative to it, never as this machine's."""
-    path = Path(argument)
-    if path.is_absolute() and path.is_relative_to(ROOT):
-        return str(path.relative_to(ROOT))
-    return argument
 
 
 def _finished_frames(run_dir: Path) -> int | None:

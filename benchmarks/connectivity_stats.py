@@ -18,7 +18,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import write_result  # noqa: E402
+from common import repository_path, write_result  # noqa: E402
 from heat_kernel_weights import weight_stats  # noqa: E402
 
 from torchrl_cdc.analysis import rollout_run  # noqa: E402
@@ -53,7 +53,7 @@ def main() -> None:
     path = write_result(
         f"connectivity_{name}.json",
         {
-            "run": str(args.run_dir),
+            "run": repository_path(args.run_dir),
             "checkpoint_frames": loaded.checkpoint_frames,
             "episodes": args.episodes,
             "stats": stats,

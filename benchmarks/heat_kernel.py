@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from common import result_file, write_result  # noqa: E402
+from common import repository_path, result_file, write_result  # noqa: E402
 from heat_kernel_reference import reference_stable_heat_kernel  # noqa: E402
 
 from torchrl_cdc.analysis import rollout_run  # noqa: E402
@@ -303,7 +303,7 @@ def main() -> None:
                 graphs = trained_graphs(run, args.batch, args.seed, args.episodes)
             except (ValueError, FileNotFoundError) as error:  # e.g. a run without a graph
                 raise SystemExit(f"--graphs-from {run}: {error}") from None
-            cases[run.as_posix()] = (graphs, settings)
+            cases[repository_path(run)] = (graphs, settings)
     else:
         cases = {
             f"n_agents={n}": (sigmoid_graphs(args.batch, n, args.seed + n), {})

@@ -35,7 +35,7 @@ from torch.profiler import profile
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import write_result  # noqa: E402
+from common import repository_path, write_result  # noqa: E402
 
 from torchrl_cdc.algorithms import CDCConfig, CDCRecipe, OffPolicySchedule  # noqa: E402
 from torchrl_cdc.algorithms.base import TRANSITION_KEYS, broadcast_group_flags  # noqa: E402
@@ -132,7 +132,7 @@ def profile_trained(run_dir: Path, updates: int, top: int) -> None:
     path = write_result(
         f"profile_update_{run_dir.name}.json",
         {
-            "run": run_dir.as_posix(),
+            "run": repository_path(run_dir),
             "scenario": loaded.train_config.scenario,
             "n_agents": loaded.train_config.n_agents,
             "frames_trained": loaded.checkpoint_frames,

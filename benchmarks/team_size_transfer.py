@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, json_path, machine, write_page  # noqa: E402
+from common import RESULTS, json_path, machine, repository_path, write_page  # noqa: E402
 
 from torchrl_cdc.analysis.transfer import (  # noqa: E402
     DEFAULT_TEAM_SIZES,
@@ -78,13 +78,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         except (ValueError, FileNotFoundError) as error:
             parser.error(f"{run_dir}: {error}")
         print(transfer_table_markdown(report))
-        reports.append(report)
+        reports.append({**report, "run": repository_path(run_dir)})
     payload = {
         "command": shlex.join(
             [
                 "python",
                 "benchmarks/team_size_transfer.py",
-                *(argv if argv is not None else sys.argv[1:]),
+                *map(repository_path, argv if argv is not None else sys.argv[1:]),
             ]
         ),
         "code_version": code_version(),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -260,13 +261,17 @@ def test_analyse_pack_marks_leaders(runs, tmp_path):
     assert json.loads((out / "graph.json").read_text())["complete"] is True
 
 
-def test_team_size_transfer_script(runs, tmp_path):
+def test_team_size_transfer_script(runs, tmp_path, monkeypatch):
     script = load_script("benchmarks/team_size_transfer.py")
+    # As if the runs were inside the checkout: the result names them relative to it.
+    monkeypatch.setattr(sys.modules["common"], "ROOT", runs["formation"].parent)
     out = tmp_path / "transfer.json"
     argv = [str(runs["formation"]), str(runs["pack"]), "--team-sizes", "3", "5"]
     script.main([*argv, "--episodes", "3", "--out", str(out)])
     payload = json.loads(out.read_text())
     assert payload["code_version"]["commit"] and "team_size_transfer.py" in payload["command"]
+    assert payload["command"].startswith("python benchmarks/team_size_transfer.py formation pack")
+    assert [report["run"] for report in payload["runs"]] == ["formation", "pack"]
     formation, pack = payload["runs"]
     assert (formation["scenario"], pack["scenario"]) == ("formation", "pack")
     for report in (formation, pack):

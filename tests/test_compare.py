@@ -531,6 +531,7 @@ def test_a_runs_folder_linked_into_the_checkout_is_recorded_relative(tmp_path, m
     (repo / "runs").mkdir(parents=True)
     (repo / "runs" / "persist").symlink_to(elsewhere)
     monkeypatch.setattr(compare, "ROOT", repo)
+    monkeypatch.setattr(sys.modules["common"], "ROOT", repo)
     monkeypatch.setattr(compare, "recorded", lambda: set())
     monkeypatch.chdir(repo)
     given = {}
@@ -544,7 +545,7 @@ def test_a_runs_folder_linked_into_the_checkout_is_recorded_relative(tmp_path, m
     monkeypatch.setattr(sys, "argv", [*argv, "--runs-dir", "runs/persist"])
     compare.main()
     out = given["runs_dir"] / "cdc_formation_N4_s0"
-    assert compare._relative(str(out)) == "runs/persist/cdc_formation_N4_s0"
+    assert compare.repository_path(out) == "runs/persist/cdc_formation_N4_s0"
 
 
 def test_recorded_runs_collected_without_their_policy_get_it_from_the_same_run(tmp_path):

@@ -36,3 +36,15 @@ def test_check_fails_when_a_file_would_change(tmp_path, monkeypatch, capsys):
     assert record.read_text() == '{"command": "--out runs/compare/x"}\n'
     monkeypatch.setattr("sys.argv", ["relative_paths.py", "--check"])
     script.main()  # nothing left to change: exits normally
+
+
+def test_scripts_record_paths_inside_the_checkout_relative_to_it(monkeypatch):
+    load_script("benchmarks/relative_paths.py")  # puts benchmarks/ on the path
+    import common
+
+    checkout = common.ROOT
+    assert common.repository_path(checkout / "runs" / "x") == "runs/x"
+    for kept in ("/elsewhere/runs/x", "runs/x", "--episodes", "100"):
+        assert common.repository_path(kept) == kept
+    monkeypatch.setattr("sys.argv", ["benchmarks/heat_kernel.py", "--graphs-from", str(checkout)])
+    assert common.command() == "python benchmarks/heat_kernel.py --graphs-from ."
