@@ -23,6 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import RECORDS, RESULTS, eval_curve, read_records, write_result  # noqa: E402
 
+# Formation N = 4's plateau (about -17): a greedy reward above this has left it.
+PLATEAU_REWARD = -12.0
+
 
 def escape_frame(curves_csv: Path, threshold: float) -> int | None:
     """The first evaluation whose greedy reward is above ``threshold``, or None."""
@@ -58,7 +61,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="formation")
     parser.add_argument("--n-agents", type=int, default=4)
-    parser.add_argument("--threshold", type=float, default=-12.0, help="greedy reward to beat")
+    parser.add_argument(
+        "--threshold", type=float, default=PLATEAU_REWARD, help="greedy reward to beat"
+    )
     args = parser.parse_args()
     summary = escape_frames(
         read_records(RECORDS), RESULTS / "runs", args.scenario, args.n_agents, args.threshold

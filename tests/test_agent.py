@@ -74,9 +74,11 @@ def test_directed_graph_builder_is_directed_with_symmetric_strength(n_agents):
     assert torch.diagonal(strength, dim1=-2, dim2=-1).abs().max() == 0
     if n_agents > 1:
         assert not torch.allclose(messages, messages.transpose(-2, -3))
-    # c_uv depends on who receives it: swapping the pair's observations swaps the message.
+    # c_uv depends on who receives it: the pair's two messages differ, and they follow the
+    # observations, not the agents' indices (swapping the observations swaps the messages).
     obs = observations((1,), 2)["agents", "observation"]
     direct = builder.module(obs)[0]
+    assert not torch.allclose(direct[0, 0, 1], direct[0, 1, 0])
     swapped = builder.module(obs.flip(-2))[0]
     torch.testing.assert_close(swapped[0, 0, 1], direct[0, 1, 0])
 

@@ -348,7 +348,7 @@ def test_docs_reuse_example_runs():
     assert namespace["batch"].get(("agents", "action")).shape == (16, 10, 4, 2)
 
 
-def test_shortfall_script_splits_the_matched_distance(runs, tmp_path):
+def test_shortfall_script_splits_the_matched_distance(runs, tmp_path, capsys):
     script = load_script("benchmarks/shortfall.py")
     out = tmp_path / "shortfall.json"
     (row,) = script.main([str(runs["formation"]), "--episodes", "3", "--out", str(out)])
@@ -360,8 +360,10 @@ def test_shortfall_script_splits_the_matched_distance(runs, tmp_path):
     payload = json.loads(out.read_text())
     assert payload["runs"] == [row] and "shortfall.py" in payload["command"]
     assert "| run | frames | success_at_end |" in out.with_suffix(".md").read_text()
+    capsys.readouterr()
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])
+    assert "a pack run; shortfall covers ('formation', 'line')" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("script_name", ["shortfall.py", "rest_probe.py", "team_size_transfer.py"])
@@ -448,7 +450,7 @@ def test_settling_tells_a_team_at_rest_from_one_that_circulates():
     assert early == {"late_motion": 0.0, "late_target_changes": 0.0}
 
 
-def test_rest_probe_starts_at_the_optimum(runs, tmp_path):
+def test_rest_probe_starts_at_the_optimum(runs, tmp_path, capsys):
     from torchrl_cdc.analysis.rest import place_on_targets, rest_action
     from torchrl_cdc.envs import scenario_of
 
@@ -492,8 +494,10 @@ def test_rest_probe_starts_at_the_optimum(runs, tmp_path):
     lines = script.table([row, longer]).splitlines()
     assert "after 49 | distance / success after 99 |" in lines[0]
     assert lines[2].count("–") == 1 and "–" not in lines[3]
+    capsys.readouterr()
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])
+    assert "got 'pack'" in capsys.readouterr().err
 
 
 def test_team_size_transfer_defaults_follow_the_trained_size(runs, tmp_path, monkeypatch):

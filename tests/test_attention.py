@@ -302,6 +302,7 @@ def test_invalid_inputs_raise() -> None:
 def test_a_weighting_checks_its_grid_once_and_its_strengths_in_one_sync(monkeypatch):
     """Each check is a device sync: the grid's three were paid on every forward, and the
     strengths' three separately."""
+    import torchrl_cdc.modules.attention as attention
     import torchrl_cdc.modules.heat_kernel as heat_kernel
 
     checked, unchecked = MessageWeighting(), MessageWeighting(check_values=False)
@@ -313,6 +314,7 @@ def test_a_weighting_checks_its_grid_once_and_its_strengths_in_one_sync(monkeypa
         raise AssertionError("the grid was checked again")
 
     monkeypatch.setattr(heat_kernel, "_as_times", refuse)
+    monkeypatch.setattr(attention, "_as_times", refuse)  # the name the weighting calls
     syncs = []
     real_bool = torch.Tensor.__bool__
     monkeypatch.setattr(torch.Tensor, "__bool__", lambda t: syncs.append(1) or real_bool(t))

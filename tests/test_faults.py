@@ -432,11 +432,17 @@ def test_a_new_run_refuses_an_out_that_is_or_lies_under_a_file(tmp_path, capsys,
 
 
 @pytest.mark.parametrize(
-    "bad", [["--scenario", "nosuch"], ["--scenario-kwarg", "bogus=1"], ["--batch-size", "0"]]
+    "bad, says",
+    [
+        (["--scenario", "nosuch"], "nosuch"),
+        (["--scenario-kwarg", "bogus=1"], "bogus"),
+        (["--batch-size", "0"], "batch_size must be positive"),
+    ],
 )
-def test_a_run_that_fails_to_start_leaves_no_folder(tmp_path, bad):
-    with pytest.raises(SystemExit):
+def test_a_run_that_fails_to_start_leaves_no_folder(tmp_path, capsys, bad, says):
+    with pytest.raises(SystemExit) as refused:
         cli.main(["cdc"], "test", [*tiny(tmp_path / "run"), *bad])
+    assert refused.value.code == 2 and says in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
 

@@ -5,10 +5,12 @@ They train for real and take minutes to tens of minutes on a 2-core CPU.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
 import pytest
+from scripts import load_script
 
 from torchrl_cdc.envs import evaluate, make_env
 from torchrl_cdc.training import cli
@@ -22,10 +24,13 @@ def random_policy_reward(scenario: str, n_agents: int) -> float:
 
 
 def test_demo_budget_learns_formation(tmp_path):
-    """The README's demo (300k frames) ends well above the random policy."""
+    """The README's demo (300k frames) ends off Formation's reward plateau, where the team has
+    gathered but not spread out: what the README says of it ("ends about where learning
+    starts"), and far above the random policy."""
     report = cli.main(["cdc"], "slow test", ["--preset", "demo", "--out", str(tmp_path / "demo")])
-    random_reward = random_policy_reward("formation", 4)
-    assert report["metrics"]["reward"]["mean"] > 0.5 * random_reward  # rewards are negative
+    reward = report["metrics"]["reward"]["mean"]
+    plateau = load_script("benchmarks/plateau_escape.py").PLATEAU_REWARD
+    assert reward > plateau, (reward, "random policy", random_policy_reward("formation", 4))
 
 
 def test_formation_success_at_paper_budget(tmp_path):
@@ -40,4 +45,9 @@ def test_formation_success_at_paper_budget(tmp_path):
     else:
         argv = ["--scenario", "formation", "--out", str(run_dir)]
     report = cli.main(["cdc"], "slow test", argv)
+    # A run resumed from CDC_SLOW_RUN_DIR must be this test's run: Formation, 4 agents, the
+    # defaults (no preset) at the default budget.
+    config = json.loads((run_dir / "config.json").read_text())
+    assert (report["scenario"], report["n_agents"], report["frames"]) == ("formation", 4, 2_500_000)
+    assert report["algorithm"] == "cdc" and "--preset" not in config["command"], config["command"]
     assert report["metrics"]["success"]["mean"] >= 0.9

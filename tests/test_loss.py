@@ -221,6 +221,11 @@ def test_action_penalty_adds_mean_squared_preactivation(discrete):
     torch.manual_seed(1)
     penalised_out = penalised(batch.clone())
     square = plain_out["action_preactivation_sq"]
+    # What the actor itself outputs before its squashing (a discrete head's logits do not depend
+    # on the Gumbel noise), squared and averaged: the reported value is that, not another norm.
+    with torch.no_grad():
+        preactivation = actor(batch.clone()).get(preactivation_key)
+    torch.testing.assert_close(square, preactivation.pow(2).mean())
     assert square > 0
     torch.testing.assert_close(penalised_out["action_preactivation_sq"], square)
     torch.testing.assert_close(penalised_out["loss_actor"], plain_out["loss_actor"] + 0.5 * square)

@@ -20,8 +20,9 @@ def write_curves(path: Path, evals: list[tuple[int, float]], column: str = "eval
         writer = csv.DictWriter(handle, fieldnames=["phase", "frames", "train/fps", column])
         writer.writeheader()
         for frames, value in evals:
-            # Training rows above the threshold must not count: only greedy evaluations do.
-            writer.writerow({"phase": "train", "frames": frames - 1, "train/fps": 1, column: ""})
+            # Training rows must not count, only greedy evaluations do: each carries a value
+            # (1.0) above every reward threshold and success level, just before the evaluation.
+            writer.writerow({"phase": "train", "frames": frames - 1, "train/fps": 1, column: 1.0})
             writer.writerow({"phase": "eval", "frames": frames, column: value})
 
 

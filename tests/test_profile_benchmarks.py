@@ -11,6 +11,17 @@ from torchrl_cdc.training import cli, load_run, make_run_env
 from torchrl_cdc.training.checkpoint import load_checkpoint
 
 
+def latest_reference_index(strength: torch.Tensor, **settings) -> dict[str, float]:
+    """Quantiles over graphs of each graph's latest stable-time index, from the reference."""
+    from heat_kernel_reference import reference_stable_heat_kernel
+
+    _, index, _ = reference_stable_heat_kernel(strength.double(), **settings, return_index=True)
+    latest = index.flatten(1).amax(1).double()
+    assert (latest >= 0).all()  # every graph has a stable pair
+    levels = torch.tensor([0.5, 0.9, 0.99, 1.0], dtype=torch.float64)
+    return dict(zip(("median", "p90", "p99", "max"), torch.quantile(latest, levels).tolist()))
+
+
 def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
     run = tmp_path / "run"
     cli.main(["cdc"], "test", ["--preset", "tiny", "--out", str(run), "--eval-every", "1500"])
@@ -39,7 +50,7 @@ def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
     strength = bench.trained_graphs(run, batch=16, seed=0, episodes=1)
     assert strength.shape == (16, 4, 4)
     latest = bench.latest_stable_index(strength)
-    assert 0 <= latest["median"] <= latest["max"] < 300
+    assert latest == latest_reference_index(strength)
     # The kernel is timed on the grid and delta the run trained with, not the defaults.
     import json
 
@@ -49,7 +60,7 @@ def test_a_trained_run_is_profiled_with_its_own_recipe_and_buffer(tmp_path):
     settings = bench.run_kernel_settings(run)
     assert settings["delta"] == 0.1 and float(settings["times"][0]) == pytest.approx(0.05)
     on_its_grid = bench.latest_stable_index(strength, **settings)
-    assert 0 <= on_its_grid["median"] <= on_its_grid["max"] < 300
+    assert on_its_grid == latest_reference_index(strength, **settings)
 
 
 def test_profile_update_refuses_flags_it_would_ignore(monkeypatch, capsys):

@@ -234,7 +234,9 @@ def test_a_sweep_trial_restarted_in_its_folder_continues_its_run(tmp_path, monke
     (tmp_path / "run" / "eval.json").unlink()  # as if the trial had died before the end
     sweep.trainable({"lr_actor": 1e-4}, fixed)
     assert (tmp_path / "run" / "eval.json").is_file()
-    assert [r["frames"] for r in reported][:2] == [1000, 2000]
+    # The second call continued from the 2,000-frame checkpoint: it trained nothing again, so it
+    # reported no evaluation of its own (a fresh start would report 1,000 and 2,000 again).
+    assert [r["frames"] for r in reported] == [1000, 2000]
 
 
 def test_the_sweeps_best_trial_is_the_longest_trained_by_its_last_evaluation():

@@ -358,9 +358,13 @@ def test_a_page_report_py_did_not_write_is_not_replaced(tmp_path):
     report = load_report(tmp_path)
     (tmp_path / "runs.jsonl").write_text(json.dumps(record("cdc", 0, 1.0)) + "\n")
     report.main([])
+    first = (tmp_path / "README.md").read_text()
+    # Its own pages are rewritten: a new record shows up on them.
+    records = [record("cdc", 0, 1.0), record("maddpg", 0, 0.0)]
+    (tmp_path / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    report.main([])
     written = {page: (tmp_path / page).read_text() for page in report.PAGES}
-    report.main([])  # its own pages are rewritten
-    assert {page: (tmp_path / page).read_text() for page in report.PAGES} == written
+    assert "| maddpg |" not in first and "| maddpg |" in written["README.md"]
 
     own = tmp_path / "other_budgets.md"
     own.write_text("# My notes\n\nnot a results page\n")

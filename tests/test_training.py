@@ -289,12 +289,13 @@ def test_a_resume_on_other_code_is_recorded_even_to_the_same_budget(tmp_path, mo
     assert 0 < code_change["at_frames"] < 4_000
 
 
-def test_existing_run_is_not_overwritten(tmp_path):
+def test_existing_run_is_not_overwritten(tmp_path, capsys):
     out = tmp_path / "run"
     cli.main(["cdc"], "test", tiny(out))
     before = (out / "eval.json").read_bytes()
     with pytest.raises(SystemExit):
         cli.main(["cdc"], "test", tiny(out))
+    assert "already holds a run" in capsys.readouterr().err
     assert (out / "eval.json").read_bytes() == before
 
 
@@ -743,12 +744,13 @@ class _Stop(Exception):
 
 def test_the_best_evaluation_is_kept_past_worse_and_non_finite_ones(tmp_path, monkeypatch):
     """best.pt is the policy of the best evaluation reward (the paper's best model), not the
-    latest; a NaN evaluation never replaces it; eval.json's metrics are best.pt's policy
+    latest; a non-finite evaluation (an infinite one would win a plain comparison) never
+    replaces it; eval.json's metrics are best.pt's policy
     evaluated again, and last_metrics the final policy's."""
     from torchrl_cdc.training import trainer as trainer_module
 
     real_evaluate = trainer_module.evaluate
-    scripted = iter([-5.0, -1.0, -3.0, float("nan")])
+    scripted = iter([-5.0, -1.0, float("inf"), float("nan")])
     calls = []
 
     def scripted_evaluate(policy, env, episodes):
