@@ -46,6 +46,8 @@ RECORDS = RESULTS / "runs.jsonl"
 
 
 BASIC_SIZE = {"navigation": 3, "formation": 4, "line": 4, "pack": 4}
+# The paper's scalable versions (Table 1): ten agents, eight on Pack.
+SCALABLE_SIZE = {"navigation": 10, "formation": 10, "line": 10, "pack": 8}
 # The paper's training episodes (Section 4.2): 50,000 for the basic Formation, Line and Pack,
 # 100,000 for the basic Navigation, 30,000 for every scalable version.
 BASIC_EPISODES = {"navigation": 100_000, "formation": 50_000, "line": 50_000, "pack": 50_000}
@@ -153,6 +155,13 @@ def command() -> str:
     return shlex.join(["python", *map(repository_path, sys.argv)])
 
 
+def script_command(script: str, argv: list[str] | None) -> str:
+    """The command line of ``benchmarks/<script>`` run with ``argv`` (its own if None), as
+    recorded: also right when a test or another script calls its ``main(argv)``."""
+    arguments = sys.argv[1:] if argv is None else argv
+    return shlex.join(["python", f"benchmarks/{script}", *map(repository_path, arguments)])
+
+
 def write_result(name: str | Path, payload: dict[str, Any]) -> Path:
     """Write ``payload`` with the command, code version and machine to ``RESULTS / name``.
 
@@ -225,7 +234,7 @@ def per_run_report(
     parser.add_argument("--episodes", type=int, default=episodes)
     parser.add_argument("--out", type=json_path, default=RESULTS / out_name)
     args = parser.parse_args(argv)
-    run_command = shlex.join(["python", f"benchmarks/{script}", *map(repository_path, argv)])
+    run_command = script_command(script, argv)
     rows = []
     for run_dir in args.run_dirs:
         try:

@@ -20,13 +20,12 @@ per run, in the layout of the paper's table). Takes about a minute per run with 
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, json_path, machine, repository_path, write_page  # noqa: E402
+from common import RESULTS, json_path, machine, repository_path, script_command, write_page  # noqa: E402
 
 from torchrl_cdc.analysis.transfer import (  # noqa: E402
     DEFAULT_TEAM_SIZES,
@@ -35,6 +34,7 @@ from torchrl_cdc.analysis.transfer import (  # noqa: E402
 )
 from torchrl_cdc.training.checkpoint import save_json  # noqa: E402
 from torchrl_cdc.training.cli import run_directory  # noqa: E402
+from torchrl_cdc.training.evaluation import EVALUATION_SEED  # noqa: E402
 from torchrl_cdc.training.trainer import code_version  # noqa: E402
 
 
@@ -51,7 +51,7 @@ def make_parser() -> argparse.ArgumentParser:
         + "; ".join(f"{n}: {list(sizes)}" for n, sizes in sorted(DEFAULT_TEAM_SIZES.items())),
     )
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=12_345)
+    parser.add_argument("--seed", type=int, default=EVALUATION_SEED)
     parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
     parser.add_argument(
         "--out",
@@ -80,13 +80,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print(transfer_table_markdown(report))
         reports.append({**report, "run": repository_path(run_dir)})
     payload = {
-        "command": shlex.join(
-            [
-                "python",
-                "benchmarks/team_size_transfer.py",
-                *map(repository_path, argv if argv is not None else sys.argv[1:]),
-            ]
-        ),
+        "command": script_command("team_size_transfer.py", argv),
         "code_version": code_version(),
         "machine": machine(),
         "team_sizes": args.team_sizes,

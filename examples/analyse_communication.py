@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from torchrl_cdc.analysis import analyse_communication
+from torchrl_cdc.training.evaluation import EVALUATION_SEED
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> dict:
         default="best.pt",
         help="a file in RUN_DIR/checkpoints: best.pt, last.pt or policy_<frames>.pt",
     )
-    parser.add_argument("--seed", type=int, default=12_345)
+    parser.add_argument("--seed", type=int, default=EVALUATION_SEED)
     parser.add_argument("--max-steps", type=int, help="cut the episodes after this many steps")
     parser.add_argument("--fps", type=int, default=5, help="GIF frame rate")
     parser.add_argument("--no-gif", dest="gif", action="store_false")

@@ -17,7 +17,7 @@ from torchrl_cdc.envs import check_vmas_task
 from torchrl_cdc.pretrained import available, pretrained_run_dir
 from torchrl_cdc.training.checkpoint import save_text
 from torchrl_cdc.training.cli import output_file
-from torchrl_cdc.training.evaluation import evaluate_run
+from torchrl_cdc.training.evaluation import EVALUATION_SEED, evaluate_run
 from torchrl_cdc.training.run_loader import load_run_configs
 
 
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> dict:
         default="best.pt",
         help="a file in DIR/checkpoints: best.pt, last.pt or an evaluation's policy_<frames>.pt",
     )
-    parser.add_argument("--seed", type=int, default=12_345)
+    parser.add_argument("--seed", type=int, default=EVALUATION_SEED)
     parser.add_argument("--device", default=None)
     parser.add_argument("--json", type=output_file(".json"), help="also write the result here")
     args = parser.parse_args(argv)

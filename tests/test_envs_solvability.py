@@ -56,3 +56,21 @@ def test_oracle_with_discrete_actions(name: str) -> None:
     metric = SUCCESS_METRIC[name]
     assert oracle[metric]["mean"] >= 0.8 * ORACLE_BOUND[name], oracle
     assert random[metric]["mean"] <= RANDOM_BOUND[name], random
+
+
+def test_the_oracle_script_records_oracle_and_random_at_both_sizes(tmp_path):
+    from scripts import load_script
+
+    script = load_script("benchmarks/oracle.py")
+    out = tmp_path / "oracle.json"
+    rows = script.main(["--episodes", "4", "--scenarios", "line", "--out", str(out)])
+    assert [(row["scenario"], row["n_agents"]) for row in rows] == [("line", 4), ("line", 10)]
+    for row in rows:
+        assert row["oracle"]["success"]["mean"] == 1.0 and row["random"]["success"]["mean"] == 0
+        assert row["oracle"]["reward"]["mean"] > row["random"]["reward"]["mean"]
+    import json
+
+    saved = json.loads(out.read_text())
+    assert saved["tasks"] == rows and saved["seed"] == 12_345 and "oracle.py" in saved["command"]
+    page = out.with_suffix(".md").read_text()
+    assert "| line | 10 | oracle | reward " in page and "| line | 4 | random |" in page

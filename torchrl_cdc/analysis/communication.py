@@ -31,6 +31,7 @@ from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 from torchrl_cdc.envs import check_vmas_task
 from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.training.checkpoint import save_json
+from torchrl_cdc.training.evaluation import EVALUATION_SEED
 from torchrl_cdc.training.run_loader import LoadedRun, load_run_configs
 
 __all__ = ["analyse_communication"]
@@ -45,7 +46,7 @@ def analyse_communication(
     n_frames: int | None = 5,
     n_agents: int | None = None,
     checkpoint: str = "best.pt",
-    seed: int = 12_345,
+    seed: int = EVALUATION_SEED,
     max_steps: int | None = None,
     gif: bool = True,
     fps: int = 5,

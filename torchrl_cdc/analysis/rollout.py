@@ -32,6 +32,7 @@ from torchrl_cdc.envs.metrics import episode_metrics
 from torchrl_cdc.envs.pack import N_LEADERS
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.modules import MessageWeighting
+from torchrl_cdc.training.evaluation import EVALUATION_SEED
 from torchrl_cdc.training.run_loader import LoadedRun, load_run, make_run_env
 
 __all__ = [
@@ -226,7 +227,7 @@ def rollout_run(
     episodes: int = 10,
     n_agents: int | None = None,
     checkpoint: str = "best.pt",
-    seed: int = 12_345,
+    seed: int = EVALUATION_SEED,
     max_steps: int | None = None,
     device: str | None = None,
     graph: bool | None = True,

@@ -31,6 +31,7 @@ from torchrl_cdc.analysis.rollout import CommunicationRollout, rollout_run
 from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.envs.metrics import mean_std
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.training.evaluation import EVALUATION_SEED
 from torchrl_cdc.training.run_loader import load_run_configs
 
 __all__ = ["episode_transfer_metrics", "team_size_transfer", "transfer_table_markdown"]
@@ -59,7 +60,7 @@ def team_size_transfer(
     team_sizes: Sequence[int] | None = None,
     *,
     episodes: int = 100,
-    seed: int = 12_345,
+    seed: int = EVALUATION_SEED,
     checkpoint: str = "best.pt",
     keep_episodes: bool = False,
 ) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from torchrl.envs import EnvBase
 
+from torchrl_cdc.training.evaluation import EVALUATION_SEED
 from torchrl_cdc.training.run_loader import LoadedRun, load_run, make_run_env
 
 PRETRAINED_DIR = Path(__file__).resolve().parent
@@ -41,7 +42,7 @@ def load_pretrained(
     *,
     n_agents: int | None = None,
     num_envs: int = 1,
-    seed: int = 12_345,
+    seed: int = EVALUATION_SEED,
     device: str | None = None,
 ) -> tuple[LoadedRun, EnvBase]:
     """The shipped policy ``name`` and an env of its task (optionally another team size)."""

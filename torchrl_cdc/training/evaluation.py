@@ -11,6 +11,10 @@ from torchrl_cdc.algorithms.base import GroupSizes
 from torchrl_cdc.envs import evaluate
 from torchrl_cdc.training.run_loader import load_run, make_run_env
 
+# The seed of every greedy evaluation after training (eval.json, the analyses, the transfer
+# tables), so that they all see the same episodes.
+EVALUATION_SEED = 12_345
+
 
 def evaluate_run(
     run_dir: str | Path,
@@ -18,7 +22,7 @@ def evaluate_run(
     n_agents: int | None = None,
     episodes: int = 100,
     checkpoint: str = "best.pt",
-    seed: int = 12_345,
+    seed: int = EVALUATION_SEED,
     device: str | None = None,
 ) -> dict[str, Any]:
     """Greedy evaluation of ``run_dir/checkpoints/<checkpoint>`` on ``episodes`` episodes.
