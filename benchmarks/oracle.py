@@ -16,6 +16,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import torch
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import (
@@ -37,6 +39,7 @@ def policies_on(scenario: str, n_agents: int, episodes: int, seed: int) -> dict[
     """``{"oracle": metrics, "random": metrics}`` over ``episodes`` episodes on one task."""
     results = {}
     for name in ("oracle", "random"):
+        torch.manual_seed(seed)  # random actions come from torch's generator, not the env's
         env = make_env(scenario, n_agents, episodes, seed=seed)
         policy = oracle_policy(env) if name == "oracle" else env.rand_action
         results[name] = evaluate(policy, env, episodes)
