@@ -510,6 +510,8 @@ ANALYSES_PAGE = [
     "  N = 10, Formation [seeds 0 and 1](team_size_transfer_N10.md) and",
     "  [seed 2](team_size_transfer_N10_s2.md), [Line](team_size_transfer_line_N10.md).",
     "- Which critic shape fits a fixed behaviour's value fastest: [critic_fit.md](critic_fit.md).",
+    "- What each task allows: the scripted oracle (privileged state) and the random policy on",
+    "  every task at both sizes, [oracle.md](oracle.md).",
     "",
 ]
 
