@@ -10,6 +10,7 @@ Built on the training layer (it loads run directories), so it sits beside
 * :mod:`.transfer`: a policy trained with one team size evaluated with others (paper Appendix A).
 * :mod:`.shortfall`: whether Formation/Line agents miss their targets by shape or by spacing.
 * :mod:`.critic_fit`: how fast each shape of the recurrent critic fits a fixed behaviour's value.
+* :mod:`.message_probe`: whether a Line agent's message tells it where its target is.
 """
 
 from torchrl_cdc.analysis.centrality import (
@@ -19,6 +20,7 @@ from torchrl_cdc.analysis.centrality import (
     eigenvector_centrality,
 )
 from torchrl_cdc.analysis.communication import analyse_communication
+from torchrl_cdc.analysis.message_probe import message_probe
 from torchrl_cdc.analysis.rest import rest_probe
 from torchrl_cdc.analysis.rollout import (
     CommunicationRollout,
@@ -41,6 +43,7 @@ __all__ = [
     "degree_table_markdown",
     "eigenvector_centrality",
     "load_run",
+    "message_probe",
     "record_rollout",
     "rest_probe",
     "rollout_run",

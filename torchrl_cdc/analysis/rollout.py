@@ -158,6 +158,7 @@ def record_rollout(
     *,
     max_steps: int | None = None,
     graph: bool | None = True,
+    messages: bool = False,
 ) -> CommunicationRollout:
     """Run one greedy episode in each of ``env``'s environments and record the graph.
 
@@ -170,8 +171,11 @@ def record_rollout(
         graph: record ``H^t``; the policy must then contain a :class:`MessageWeighting` layer.
             False records positions and metrics only (``heat_kernel`` is None); None records
             the graph where the policy has one (e.g. to draw any run's episode).
+        messages: also keep each agent's weighted message ``m_u`` (E, T, N, F) in
+            ``rollout`` (the pairwise ``c_uv`` are never kept).
     """
     scenario = scenario_of(env)
+    dropped = (AGENTS.pairwise_message,) if messages else _BULKY_KEYS
     task = scenario_name(env)
     steps = episode_horizon(env) if max_steps is None else min(max_steps, episode_horizon(env))
     if steps < 1:
@@ -199,7 +203,7 @@ def record_rollout(
             if graph:
                 td.set(AGENTS.heat_kernel, weights[-1])
             td = env.step(td)
-            records.append(td.exclude(*_BULKY_KEYS).clone())
+            records.append(td.exclude(*dropped).clone())
             td = env.step_mdp(td)
         agents, marks = snapshot()
         positions.append(agents)
@@ -231,14 +235,18 @@ def rollout_run(
     max_steps: int | None = None,
     device: str | None = None,
     graph: bool | None = True,
+    messages: bool = False,
 ) -> tuple[CommunicationRollout, LoadedRun]:
     """Roll out ``episodes`` greedy episodes of a saved run (optionally with another team size).
 
     The envs are built from the run's own task settings; ``seed`` defaults to the one of
-    :func:`torchrl_cdc.training.evaluation.evaluate_run`, so the metrics match it. ``graph`` is
-    that of :func:`record_rollout`.
+    :func:`torchrl_cdc.training.evaluation.evaluate_run`, so the metrics match it. ``graph``
+    and ``messages`` are those of :func:`record_rollout`.
     """
     check_positive_int("episodes", episodes)
     env = make_run_env(run_dir, episodes, seed=seed, n_agents=n_agents, device=device)
     loaded = load_run(run_dir, env, checkpoint=checkpoint, device=device)
-    return record_rollout(loaded.policy, env, max_steps=max_steps, graph=graph), loaded
+    rollout = record_rollout(
+        loaded.policy, env, max_steps=max_steps, graph=graph, messages=messages
+    )
+    return rollout, loaded
