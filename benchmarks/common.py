@@ -217,15 +217,17 @@ def per_run_report(
     script: str,
     out_name: str,
     episodes: int,
-    row_of: Callable[[Path, int], dict[str, Any]],
+    row_of: Callable[[Path, int, str], dict[str, Any]],
     table: Callable[[list[dict]], str],
     header: str,
 ) -> list[dict]:
     """The ``RUN_DIR ... [--episodes E] [--out PATH]`` scripts: one row per run directory.
 
-    ``row_of(run_dir, episodes)`` measures a run (a ``ValueError`` is reported as a usage
-    error); writes the JSON (command, code version, episodes, rows) and, beside it, a Markdown
-    page of ``header``, the command and ``table(rows)``.
+    ``row_of(run_dir, episodes, checkpoint)`` measures one checkpoint of a run (a
+    ``ValueError`` is reported as a usage error); ``--checkpoint`` names it (``best.pt``) or,
+    as a pattern such as ``'policy_*.pt'``, every matching checkpoint of each run, one row
+    each in name (frame) order. Writes the JSON (command, code version, episodes, rows) and,
+    beside it, a Markdown page of ``header``, the command and ``table(rows)``.
     """
     parser = argparse.ArgumentParser(
         description=description, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -233,15 +235,27 @@ def per_run_report(
     parser.add_argument("run_dirs", type=run_directory, nargs="+", metavar="RUN_DIR")
     parser.add_argument("--episodes", type=int, default=episodes)
     parser.add_argument("--out", type=json_path, default=RESULTS / out_name)
+    parser.add_argument(
+        "--checkpoint",
+        default="best.pt",
+        help="the checkpoint measured in each run, or a pattern ('policy_*.pt': every policy "
+        "kept at an evaluation, one row each)",
+    )
     args = parser.parse_args(argv)
     run_command = script_command(script, argv)
     rows = []
     for run_dir in args.run_dirs:
-        try:
-            rows.append(row_of(run_dir, args.episodes))
-        except (ValueError, FileNotFoundError) as error:
-            parser.error(f"{run_dir}: {error}")
-        print(table(rows[-1:]), end="")
+        names = [args.checkpoint]
+        if set(args.checkpoint) & set("*?["):  # a pattern: every matching checkpoint
+            names = sorted(path.name for path in (run_dir / "checkpoints").glob(args.checkpoint))
+            if not names:
+                parser.error(f"{run_dir}: no checkpoint matches {args.checkpoint!r}")
+        for name in names:
+            try:
+                rows.append(row_of(run_dir, args.episodes, name))
+            except (ValueError, FileNotFoundError) as error:
+                parser.error(f"{run_dir}: {error}")
+            print(table(rows[-1:]), end="")
     path = write_result(
         args.out.resolve(), {"command": run_command, "episodes": args.episodes, "runs": rows}
     )

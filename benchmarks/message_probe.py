@@ -47,8 +47,10 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def probe_row(run_dir: Path, episodes: int) -> dict:
-    rollout, loaded = rollout_run(run_dir, episodes=episodes, graph=False, messages=True)
+def probe_row(run_dir: Path, episodes: int, checkpoint: str = "best.pt") -> dict:
+    rollout, loaded = rollout_run(
+        run_dir, episodes=episodes, checkpoint=checkpoint, graph=False, messages=True
+    )
     return {
         "run": run_dir.name,
         "n_agents": rollout.n_agents,

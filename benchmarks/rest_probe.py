@@ -60,9 +60,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         script="rest_probe.py",
         out_name="rest_probe.json",
         episodes=200,
-        row_of=lambda run_dir, episodes: {
+        row_of=lambda run_dir, episodes, checkpoint: {
             "run": run_dir.name,
-            **rest_probe(run_dir, episodes=episodes),
+            **rest_probe(run_dir, episodes=episodes, checkpoint=checkpoint),
         },
         table=table,
         header=HEADER,

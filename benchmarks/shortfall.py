@@ -47,8 +47,8 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def shortfall_row(run_dir: Path, episodes: int) -> dict:
-    rollout, loaded = rollout_run(run_dir, episodes=episodes, graph=False)
+def shortfall_row(run_dir: Path, episodes: int, checkpoint: str = "best.pt") -> dict:
+    rollout, loaded = rollout_run(run_dir, episodes=episodes, graph=False, checkpoint=checkpoint)
     if rollout.scenario not in SHAPED_TASKS:
         raise ValueError(f"a {rollout.scenario} run; shortfall covers {SHAPED_TASKS}")
     row = {"run": run_dir.name, "scenario": rollout.scenario, "frames": loaded.checkpoint_frames}

@@ -89,3 +89,16 @@ def test_message_probe_script(line_run, tmp_path):
     payload = json.loads(out.read_text())
     assert payload["runs"] == [row] and "message_probe.py" in payload["command"]
     assert "| `line` | 4 |" in out.with_suffix(".md").read_text()
+
+
+def test_a_checkpoint_pattern_gives_a_row_per_kept_policy(line_run, tmp_path, capsys):
+    script = load_script("benchmarks/message_probe.py")
+    kept = sorted(path.name for path in (line_run / "checkpoints").glob("policy_*.pt"))
+    assert kept  # the tiny run keeps its evaluation's policy
+    out = tmp_path / "over_training.json"
+    argv = [str(line_run), "--episodes", "5", "--checkpoint", "policy_*.pt", "--out", str(out)]
+    rows = script.main(argv)
+    assert [row["frames"] for row in rows] == [int(name[7:-3]) for name in kept]
+    with pytest.raises(SystemExit):
+        script.main([str(line_run), "--checkpoint", "nothing_*.pt", "--out", str(out)])
+    assert "no checkpoint matches 'nothing_*.pt'" in capsys.readouterr().err
