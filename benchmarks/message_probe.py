@@ -66,8 +66,9 @@ HEADER = (
     "displacement to its matched target at every step, from its observation alone and from "
     "its observation and its message sum m_u (Eq. 6), and, for reference, from its observation "
     "and its rank along the segment (privileged: what counting the others would tell it); "
-    "scored on held-out episodes (the last fifth). `error_*`: mean distance between predicted and true target (`error_none`: "
-    "predicting no move, the mean matched distance); `within_success_*`: the share of rows "
+    "scored on held-out episodes (the last fifth). `error_*`: mean distance between predicted "
+    "and true target (`error_none`: predicting no move, the mean matched distance); "
+    "`within_success_*`: the share of rows "
     "placed within 0.05 of the target, the success distance; `_late`: over the last 10 steps of "
     "each episode, where the shortfall is measured. `success`: the rollouts' own."
 )
