@@ -3,8 +3,8 @@
 The oracle (:mod:`torchrl_cdc.envs.oracles`) reads the simulator state, which no trained
 policy sees: on Navigation, Formation and Line it steers every agent to its assigned target, a
 reference for what the task allows; on Pack every agent heads for the landmark, a heuristic
-that a trained team can beat. The random policy is the floor. Both run the greedy evaluation's
-protocol: 100 episodes on the evaluation seed. Writes ``oracle.json`` and ``oracle.md`` in the
+that a trained team can beat. The random policy is the floor. Both run 100 episodes on the seed
+of ``evaluate_run`` and the analyses. Writes ``oracle.json`` and ``oracle.md`` in the
 results folder:
 
     python benchmarks/oracle.py
@@ -84,11 +84,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     header = (
         "# The scripted oracle and the random policy\n\n"
-        f"Mean ± std over {args.episodes} episodes (seed {args.seed}, the trained runs' "
-        "evaluation seed). The oracle reads the simulator state, which no trained policy "
-        "sees. On Navigation, Formation and Line it steers each agent to its assigned target, "
-        "a reference for what the task allows; on Pack every agent heads for the landmark, a "
-        "heuristic a trained team can beat."
+        f"Mean ± std over {args.episodes} episodes (seed {args.seed}, that of `evaluate.py` "
+        "and the analyses of trained runs). The oracle reads the simulator state, which no "
+        "trained policy sees. On Navigation, Formation and Line it steers each agent to its "
+        "assigned target, a reference for what the task allows; on Pack every agent heads for "
+        "the landmark, a heuristic a trained team can beat."
     )
     lines = [header, "", f"    {run_command}", "", *TABLE_HEADER, *table_rows(rows), ""]
     page = write_page(path, "\n".join(lines))

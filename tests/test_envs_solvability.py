@@ -4,9 +4,13 @@ These bounds (from the issue) also guard the metric code: a metric that never fi
 fires, fails one side.
 """
 
+import json
+
 import pytest
+from scripts import load_script
 
 from torchrl_cdc.envs import evaluate, make_env, oracle_policy
+from torchrl_cdc.training.evaluation import EVALUATION_SEED
 
 EPISODES = 128
 SUCCESS_METRIC = {
@@ -59,8 +63,6 @@ def test_oracle_with_discrete_actions(name: str) -> None:
 
 
 def test_the_oracle_script_records_oracle_and_random_at_both_sizes(tmp_path):
-    from scripts import load_script
-
     script = load_script("benchmarks/oracle.py")
     out = tmp_path / "oracle.json"
     rows = script.main(["--episodes", "4", "--scenarios", "line", "--out", str(out)])
@@ -68,9 +70,10 @@ def test_the_oracle_script_records_oracle_and_random_at_both_sizes(tmp_path):
     for row in rows:
         assert row["oracle"]["success"]["mean"] == 1.0 and row["random"]["success"]["mean"] == 0
         assert row["oracle"]["reward"]["mean"] > row["random"]["reward"]["mean"]
-    import json
-
     saved = json.loads(out.read_text())
-    assert saved["tasks"] == rows and saved["seed"] == 12_345 and "oracle.py" in saved["command"]
+    assert saved["tasks"] == rows and saved["seed"] == EVALUATION_SEED
+    assert "oracle.py" in saved["command"]
+    # Random actions come from torch's generator: seeded, the rows are the same every time.
+    assert script.policies_on("line", 4, 4, seed=0) == script.policies_on("line", 4, 4, seed=0)
     page = out.with_suffix(".md").read_text()
     assert "| line | 10 | oracle | reward " in page and "| line | 4 | random |" in page

@@ -750,7 +750,7 @@ def test_the_best_evaluation_is_kept_past_worse_and_non_finite_ones(tmp_path, mo
     from torchrl_cdc.training import trainer as trainer_module
 
     real_evaluate = trainer_module.evaluate
-    scripted = iter([-5.0, -1.0, float("inf"), float("nan")])
+    scripted = iter([-5.0, -1.0, -3.0, float("inf"), float("nan")])
     calls = []
 
     def scripted_evaluate(policy, env, episodes):
@@ -760,7 +760,7 @@ def test_the_best_evaluation_is_kept_past_worse_and_non_finite_ones(tmp_path, mo
 
     monkeypatch.setattr(trainer_module, "evaluate", scripted_evaluate)
     out = tmp_path / "run"
-    report = cli.main(["cdc"], "test", tiny(out, "--frames", "4000", "--eval-every", "1000"))
+    report = cli.main(["cdc"], "test", tiny(out, "--frames", "5000", "--eval-every", "1000"))
     best = load_checkpoint(out / "checkpoints" / "best.pt")
     last = load_checkpoint(out / "checkpoints" / "last.pt")
     assert best["frames_done"] == report["best_checkpoint_frames"] == 2_000

@@ -11,8 +11,9 @@ from torchrl_cdc.algorithms.base import GroupSizes
 from torchrl_cdc.envs import evaluate
 from torchrl_cdc.training.run_loader import load_run, make_run_env
 
-# The seed of every greedy evaluation after training (eval.json, the analyses, the transfer
-# tables), so that they all see the same episodes.
+# The seed of every evaluation of a saved run (evaluate_run, the analyses, the transfer tables),
+# so that they all see the same episodes. Training's own final evaluation (eval.json) uses the
+# run's seed + 20,000 instead, so its numbers differ from these by episode noise.
 EVALUATION_SEED = 12_345
 
 
