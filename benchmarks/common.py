@@ -145,6 +145,9 @@ def repository_path(argument: str | Path) -> str:
 
     Results are committed, so they never name where this machine keeps the checkout.
     """
+    flag, equals, value = str(argument).rpartition("=")
+    if equals and flag.startswith("--"):  # --out=/checkout/benchmarks/results/x.json
+        return f"{flag}={repository_path(value)}"
     path = Path(argument)
     if path.is_absolute() and path.is_relative_to(ROOT):
         return path.relative_to(ROOT).as_posix()
@@ -239,7 +242,7 @@ def per_run_report(
         "--checkpoint",
         default="best.pt",
         help="the checkpoint measured in each run, or a pattern ('policy_*.pt': every policy "
-        "kept at an evaluation, one row each)",
+        "kept at an evaluation, one row each in name order, which is frame order)",
     )
     args = parser.parse_args(argv)
     run_command = script_command(script, argv)

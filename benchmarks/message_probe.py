@@ -2,11 +2,11 @@
 (torchrl_cdc.analysis.message_probe).
 
     python benchmarks/message_probe.py RUN_DIR [RUN_DIR ...] [--episodes 100]
+        [--checkpoint best.pt | --checkpoint 'policy_*.pt']
         [--out benchmarks/results/message_probe.json]
 
-For each run, greedy episodes of its best checkpoint on the evaluation seed (the last fifth
-held out); writes the JSON (command, code version, one row per run) and a Markdown table
-beside it (``.md``).
+For each run (and checkpoint), greedy episodes on the seed of the analyses; writes the JSON
+(command, code version, one row per run and checkpoint) and a Markdown table beside it (``.md``).
 """
 
 from __future__ import annotations
@@ -18,31 +18,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import per_run_report  # noqa: E402
 
-from torchrl_cdc.analysis.message_probe import message_probe  # noqa: E402
+from torchrl_cdc.analysis.message_probe import PROBE_HIDDEN, message_probe  # noqa: E402
 from torchrl_cdc.analysis.rollout import rollout_run  # noqa: E402
+from torchrl_cdc.analysis.shortfall import SETTLE_STEPS  # noqa: E402
+from torchrl_cdc.envs.formation import SUCCESS_DISTANCE  # noqa: E402
 
 COLUMNS = (
-    "error_none",
-    "error_observation",
-    "error_with_message",
     "error_none_late",
-    "error_observation_late",
+    "error_position_late",
+    "error_message_late",
     "error_with_message_late",
     "error_with_rank_late",
+    "within_success_none_late",
     "within_success_with_message_late",
 )
 
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| run | N | frames | success | " + " | ".join(COLUMNS) + " |",
-        "|---" * (len(COLUMNS) + 4) + "|",
+        "| run | N | frames | success | " + " | ".join(COLUMNS) + " | gain_message_late |",
+        "|---" * (len(COLUMNS) + 5) + "|",
     ]
     for row in rows:
         values = " | ".join(f"{row[column]:.3f}" for column in COLUMNS)
+        gain = f"{row['gain_message_late']:.3f} ± {row['gain_message_late_std']:.3f}"
         lines.append(
             f"| `{row['run']}` | {row['n_agents']} | {row['frames']:,} | {row['success']:.2f} "
-            f"| {values} |"
+            f"| {values} | {gain} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -62,15 +64,18 @@ def probe_row(run_dir: Path, episodes: int, checkpoint: str = "best.pt") -> dict
 
 HEADER = (
     "# What the messages say about the spacing (Line)\n\n"
-    "A probe (an MLP, 2 x 128) fitted on each run's greedy rollouts predicts every agent's "
-    "displacement to its matched target at every step, from its observation alone and from "
-    "its observation and its message sum m_u (Eq. 6), and, for reference, from its observation "
-    "and its rank along the segment (privileged: what counting the others would tell it); "
-    "scored on held-out episodes (the last fifth). `error_*`: mean distance between predicted "
-    "and true target (`error_none`: predicting no move, the mean matched distance); "
-    "`within_success_*`: the share of rows "
-    "placed within 0.05 of the target, the success distance; `_late`: over the last 10 steps of "
-    "each episode, where the shortfall is measured. `success`: the rollouts' own."
+    f"Probes (MLPs, 2 x {PROBE_HIDDEN}) fitted on each run's greedy rollouts predict every "
+    "agent's displacement to its matched target at every step from: `position`, its position "
+    "and the landmark offsets (its own view without communication; velocity is left out, as it "
+    "integrates the actions earlier messages chose); `message`, its message sum m_u alone "
+    "(Eq. 6, the policy head's input); `with_message`, both; `with_rank`, its position and its "
+    "rank along the segment (privileged: what counting the others would give). Episodes are "
+    "split into 5 folds, each predicted by probes fitted on the others. `error_*`: mean "
+    "distance between predicted and true displacement (`none`: predicting no move, the mean "
+    f"matched distance); `within_success_*`: the share within {SUCCESS_DISTANCE} of the "
+    f"target; `_late`: over the last {SETTLE_STEPS} steps of each episode, where the "
+    "shortfall is measured; `gain_message_late`: error_position - error_with_message there, "
+    "mean ± std over folds. `success`: the rollouts' own."
 )
 
 

@@ -612,13 +612,13 @@ def evaluation_episodes(run: dict) -> int | None:
     return json.loads(report.read_text())["episodes"] if report.is_file() else None
 
 
-def pooled_mean_std(runs: list[dict], metric: str) -> str:
-    """Mean ± population std over every evaluation episode of ``runs``, the paper's spread.
+def pooled_mean_std(runs: list[dict], metric: str, counts: list[int | None]) -> str:
+    """Mean ± population std over every evaluation episode of ``runs`` (``counts`` episodes
+    each), the paper's spread.
 
     Each run stores its episodes' mean and population std, which is enough to pool them: the
     pooled second moment is the episode-weighted mean of ``std² + mean²``.
     """
-    counts = [evaluation_episodes(run) for run in runs]
     if not runs or None in counts:
         return "–"
     total = sum(counts)
@@ -638,12 +638,14 @@ def paper_line(task: str, n_agents: int, by_variant: dict[str, list[dict]]) -> l
         return []
     # The paper's spread is over its 500 greedy episodes (5 seeds x 100), the tables' over the
     # seeds' means; pooling our runs' episodes gives the spread that compares with the paper's.
-    ours = [
-        f"{variant} ({sum(evaluation_episodes(run) or 0 for run in runs)} episodes) "
-        + ", ".join(f"{m} {pooled_mean_std(runs, m)}" for m in METRICS[task])
-        for variant, runs in sorted(by_variant.items())
-        if variant in ("cdc", "maddpg")
-    ]
+    ours = []
+    for variant, runs in sorted(by_variant.items()):
+        if variant not in ("cdc", "maddpg"):
+            continue
+        counts = [evaluation_episodes(run) for run in runs]
+        episodes = "–" if None in counts else sum(counts)
+        pooled = ", ".join(f"{m} {pooled_mean_std(runs, m, counts)}" for m in METRICS[task])
+        ours.append(f"{variant} ({episodes} episodes) {pooled}")
     lines = [f"Paper (Table 1, ± over its 500 episodes): {'; '.join(parts)}."]
     if ours:
         lines[0] += f" Ours, ± over all episodes: {'; '.join(ours)}."

@@ -1,6 +1,7 @@
 """Shape or spacing: why trained Formation/Line runs miss success (torchrl_cdc.analysis.shortfall).
 
     python benchmarks/shortfall.py RUN_DIR [RUN_DIR ...] [--episodes 100]
+        [--checkpoint best.pt | --checkpoint 'policy_*.pt']
         [--out benchmarks/results/shortfall.json]
 
 For each run, greedy episodes of its best checkpoint on the evaluation seed; writes the JSON

@@ -67,7 +67,7 @@ def test_every_shape_learns_a_value_that_is_a_sum_over_agents():
     errors = compare_critic_shapes(train, test, steps=300, report_at=[1, 300], seeds=[0])
     assert set(errors) == set(CRITIC_SHAPES)
     # Errors are over the held-out variance: predicting the mean scores 1, so a critic that
-    # learned only its bias fails; the sum over agents is learnt to well below 0.1.
+    # learned only its bias fails (every shape reaches 0.01-0.09 here).
     for shape, per_step in errors.items():
         assert per_step[300][0] < 0.25, (shape, per_step)
 

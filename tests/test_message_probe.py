@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 
 import pytest
@@ -11,8 +12,9 @@ from scripts import load_script
 from test_analysis import TINY
 
 from torchrl_cdc.analysis import rollout_run
-from torchrl_cdc.analysis.message_probe import fit_probe, line_targets, message_probe, probe_data
+from torchrl_cdc.analysis.message_probe import PROBES, fit_probe, message_probe, probe_data
 from torchrl_cdc.envs import make_env, scenario_of
+from torchrl_cdc.envs.line import line_targets
 from torchrl_cdc.keys import AGENTS
 from torchrl_cdc.training import cli
 
@@ -28,24 +30,36 @@ def test_line_targets_are_the_scenarios_own():
     env = make_env("line", 5, 3, seed=0)
     env.reset()
     scenario = scenario_of(env)
-    landmarks = torch.stack([mark.state.pos for mark in scenario.world.landmarks], 1)
-    torch.testing.assert_close(line_targets(landmarks, 5), scenario.target_pos)
+    start, end = scenario.landmark_pos[:, 0], scenario.landmark_pos[:, 1]
+    torch.testing.assert_close(line_targets(start, end - start, 5), scenario.target_pos)
 
 
 def test_probe_rows_pair_each_observation_with_its_message_target_and_rank(line_run):
-    rollout, _ = rollout_run(line_run, episodes=3, graph=False, messages=True)
+    rollout, loaded = rollout_run(line_run, episodes=3, graph=False, messages=True)
     assert AGENTS.pairwise_message not in rollout.rollout.keys(True)  # never kept: (N, N, F)
     data = probe_data(rollout)
     rows = 3 * 50 * 4
-    assert data["observation"].shape == (rows, 8) and data["displacement"].shape == (rows, 2)
+    assert data["own_view"].shape == (rows, 6) and data["displacement"].shape == (rows, 2)
     assert data["message"].shape[0] == rows and data["late"].sum() == 3 * 10 * 4
-    # An agent's observation holds its own position (indices 2:4): adding the displacement
-    # lands on one of the targets, a different one for each agent of a step.
-    positions = data["observation"][:, 2:4] + data["displacement"]
-    targets = line_targets(rollout.landmarks[:, :50], 4).reshape(-1, 4, 2)
-    matched = torch.cdist(positions.view(-1, 4, 2), targets).min(-1)
+    # The own view starts with the agent's position: adding the displacement lands on one of
+    # the targets, a different one for each agent of a step.
+    positions = data["own_view"][:, :2] + data["displacement"]
+    targets = line_targets(
+        rollout.landmarks[:, :50, 0], rollout.landmarks[:, :50, 1] - rollout.landmarks[:, :50, 0], 4
+    )
+    matched = torch.cdist(positions.view(-1, 4, 2), targets.reshape(-1, 4, 2)).min(-1)
     assert matched.values.max() < 1e-4
     assert (matched.indices.sort(-1).values == torch.arange(4)).all()
+    # Its length is the matched distance the env recorded for those positions (after step t-1).
+    recorded = rollout.rollout[("next", *AGENTS("info", "matched_distance"))][:, :-1]
+    distance = data["displacement"].norm(dim=-1).view(3, 50, 4)[:, 1:]
+    torch.testing.assert_close(distance, recorded.reshape(distance.shape), atol=1e-5, rtol=0)
+    # Each row's message is the one the policy computes from that row's observation.
+    with torch.no_grad():
+        for step in (0, 17, 49):
+            again = loaded.policy(rollout.rollout[:, step].exclude(AGENTS.message).clone())
+            recorded_message = data["message"].view(3, 50, 4, -1)[:, step]
+            torch.testing.assert_close(again[AGENTS.message], recorded_message)
     # Ranks: each step's agents hold 0, 1/3, 2/3 and 1 once each.
     ranks = data["rank"].view(-1, 4).sort(-1).values
     torch.testing.assert_close(ranks, torch.linspace(0, 1, 4).expand_as(ranks))
@@ -56,29 +70,58 @@ def test_the_probe_reads_what_its_inputs_hold():
     signal, noise = torch.rand(3000, 1), torch.rand(3000, 1)
     target = torch.cat((signal, -signal), dim=-1) * 0.5
     train, test = slice(0, 2400), slice(2400, None)
-    informed = fit_probe(
-        signal[train], target[train], signal[test], target[test], steps=500, seed=0
-    )
-    blind = fit_probe(noise[train], target[train], noise[test], target[test], steps=500, seed=0)
+    state = torch.random.get_rng_state()
+    informed = fit_probe(signal[train], target[train], signal[test], steps=500, seed=0)
+    assert torch.equal(torch.random.get_rng_state(), state)  # the caller's generator untouched
+    blind = fit_probe(noise[train], target[train], noise[test], steps=500, seed=0)
+    informed_error = (informed - target[test]).norm(dim=-1).mean()
+    blind_error = (blind - target[test]).norm(dim=-1).mean()
     # Blind, it can only predict the mean (a mean distance of about 0.18 here).
-    assert informed.mean() < 0.03 < 0.15 < blind.mean()
+    assert informed_error < 0.03 < 0.15 < blind_error
 
 
-def test_message_probe_reports_both_windows_and_refuses_what_it_cannot_probe(line_run):
+def test_message_probe_holds_out_whole_episodes_and_refuses_what_it_cannot_probe(line_run):
     rollout, _ = rollout_run(line_run, episodes=5, graph=False, messages=True)
     result = message_probe(rollout, steps=20)
-    for suffix in ("", "_late"):
-        for name in ("observation", "with_message", "with_rank"):
+    data = probe_data(rollout)
+    for suffix, rows in (("", slice(None)), ("_late", data["late"])):
+        # Predicting no move scores the mean matched distance and the share already at target.
+        distance = data["displacement"].norm(dim=-1)[rows]
+        assert result[f"error_none{suffix}"] == pytest.approx(float(distance.mean()))
+        at_target = float((distance < 0.05).double().mean())
+        assert result[f"within_success_none{suffix}"] == pytest.approx(at_target)
+        for name in PROBES:
             assert 0 <= result[f"within_success_{name}{suffix}"] <= 1
-            assert result[f"error_{name}{suffix}"] >= 0
-        assert result[f"error_none{suffix}"] >= 0
+            assert result[f"error_{name}{suffix}"] > 0
+        assert result[f"gain_message{suffix}_std"] >= 0
     without, _ = rollout_run(line_run, episodes=5, graph=False)
     with pytest.raises(ValueError, match="without the messages"):
         message_probe(without)
     with pytest.raises(ValueError, match="not 'formation'"):
         message_probe(dataclasses.replace(rollout, scenario="formation"))
-    with pytest.raises(ValueError, match="leave none"):
-        message_probe(rollout, held_out=0.99)
+    with pytest.raises(ValueError, match="none ending early"):
+        message_probe(dataclasses.replace(rollout, lengths=rollout.lengths - 1))
+    with pytest.raises(ValueError, match="cannot make 6 folds"):
+        message_probe(rollout, folds=6)
+
+
+def test_each_fold_is_predicted_by_probes_fitted_on_the_other_episodes(line_run, monkeypatch):
+    module = importlib.import_module("torchrl_cdc.analysis.message_probe")  # not the function
+
+    rollout, _ = rollout_run(line_run, episodes=4, graph=False, messages=True)
+    episode = probe_data(rollout)["episode"]
+    seen = []
+    real_fit = module.fit_probe
+
+    def recording_fit(train_inputs, train_targets, test_inputs, **kwargs):
+        seen.append((len(train_inputs), len(test_inputs)))
+        return real_fit(train_inputs, train_targets, test_inputs, **kwargs)
+
+    monkeypatch.setattr(module, "fit_probe", recording_fit)
+    module.message_probe(rollout, steps=1, folds=2)
+    per_episode = (episode == 0).sum().item()
+    # Two folds of two whole episodes each, for each probe: train on one half, predict the other.
+    assert seen == [(2 * per_episode, 2 * per_episode)] * (2 * len(PROBES))
 
 
 def test_message_probe_script(line_run, tmp_path):
@@ -98,7 +141,8 @@ def test_a_checkpoint_pattern_gives_a_row_per_kept_policy(line_run, tmp_path, ca
     out = tmp_path / "over_training.json"
     argv = [str(line_run), "--episodes", "5", "--checkpoint", "policy_*.pt", "--out", str(out)]
     rows = script.main(argv)
-    assert [row["frames"] for row in rows] == [int(name[7:-3]) for name in kept]
+    frames = [row["frames"] for row in rows]
+    assert frames == [int(name[7:-3]) for name in kept] and frames == sorted(frames)
     with pytest.raises(SystemExit):
         script.main([str(line_run), "--checkpoint", "nothing_*.pt", "--out", str(out)])
     assert "no checkpoint matches 'nothing_*.pt'" in capsys.readouterr().err

@@ -107,7 +107,8 @@ def test_shipped_policies_still_solve_their_task(name):
     result = evaluate_run(pretrained.pretrained_run_dir(name), episodes=50)
     metric = trained["primary_metric"]
     # At most 2 of the 50 greedy episodes may differ from training's 100-episode share, and the
-    # reward (which moves before success does) within about 3 standard errors of 50 episodes.
+    # reward (which moves before success does) within 0.5: about 1.5 standard errors of the
+    # difference between these episodes and training's own (another seed's).
     assert result["metrics"][metric]["mean"] >= trained["metrics"][metric]["mean"] - 0.04
     assert result["metrics"]["reward"]["mean"] == pytest.approx(
         trained["metrics"]["reward"]["mean"], abs=0.5

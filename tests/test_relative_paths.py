@@ -44,7 +44,8 @@ def test_scripts_record_paths_inside_the_checkout_relative_to_it(monkeypatch):
 
     checkout = common.ROOT
     assert common.repository_path(checkout / "runs" / "x") == "runs/x"
-    for kept in ("/elsewhere/runs/x", "runs/x", "--episodes", "100"):
+    assert common.repository_path(f"--out={checkout}/runs/x.json") == "--out=runs/x.json"
+    for kept in ("/elsewhere/runs/x", "runs/x", "--episodes", "100", "--out=/elsewhere/x"):
         assert common.repository_path(kept) == kept
     monkeypatch.setattr("sys.argv", ["benchmarks/heat_kernel.py", "--graphs-from", str(checkout)])
     assert common.command() == "python benchmarks/heat_kernel.py --graphs-from ."

@@ -323,7 +323,7 @@ def test_the_paper_line_pools_our_episodes_like_the_paper(tmp_path):
     assert pooled == "-3.50 ± 1.09"
     assert any(line.startswith("| cdc | 2 | 2,500,000 | -3.00 ± 1.00 |") for line in lines)
     # A run whose evaluation was not copied cannot be pooled: no number is made up for it.
-    assert "maddpg (0 episodes) reward –, time –, success –." in paper
+    assert "maddpg (– episodes) reward –, time –, success –." in paper
 
 
 def test_the_committed_results_page_fits_200_lines():
@@ -359,6 +359,8 @@ def test_a_page_report_py_did_not_write_is_not_replaced(tmp_path):
     (tmp_path / "runs.jsonl").write_text(json.dumps(record("cdc", 0, 1.0)) + "\n")
     report.main([])
     first = (tmp_path / "README.md").read_text()
+    report.main([])  # the same records: the same pages
+    assert (tmp_path / "README.md").read_text() == first
     # Its own pages are rewritten: a new record shows up on them.
     records = [record("cdc", 0, 1.0), record("maddpg", 0, 0.0)]
     (tmp_path / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))

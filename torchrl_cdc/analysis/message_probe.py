@@ -2,17 +2,21 @@
 
 A Line agent observes its own velocity and position and the two landmarks, nothing of the
 others; which of the evenly spaced targets is its own depends on where the others are, and
-only its weighted message sum ``m_u = sum_v H_uv c_uv`` (Eq. 6) carries that. A small network
-(the probe) is fitted on a run's greedy rollouts to predict each agent's displacement to its
-matched target, once from the observation alone and once from the observation and ``m_u``.
-Their errors bound what the policy head ``phi_p`` (Eq. 7) can know: the gap between them is
-what the messages say about the spacing, and the error with ``m_u`` against the success
-distance (0.05) says whether it is enough to succeed. A third probe, given instead the
-agent's rank along the segment (which no agent observes), shows what counting the others
-would tell it. A probe error near success distance, with a policy still missing it, points
-at the policy's training, not at the messages.
+only its weighted message sum ``m_u = sum_v H_uv c_uv`` (Eq. 6) carries that. Small networks
+(probes) are fitted on a run's greedy rollouts to predict each agent's displacement to its
+matched target from:
 
-Held-out rows are whole episodes (the probe is scored on episodes it never saw).
+* ``position``: its position and the landmark offsets, what it knows without communication
+  (its velocity is left out: it integrates the earlier actions, which ``m_u`` chose);
+* ``message``: ``m_u`` alone, the policy head's input (Eq. 7);
+* ``with_message``: the position inputs and ``m_u``;
+* ``with_rank``: the position inputs and its rank along the segment, which no agent observes
+  (what counting the others behind it would give), for reference.
+
+``gain_message`` (position minus with_message) is what the messages say about the target
+beyond the agent's own view; ``with_rank`` shows how much the spacing would need. Each probe is
+scored on episodes it never saw: the episodes are split into folds, each held out once, so
+every episode is predicted by a probe fitted on the others; the gain's spread is over folds.
 """
 
 from __future__ import annotations
@@ -24,47 +28,42 @@ from torchrl_cdc.analysis.rollout import CommunicationRollout
 from torchrl_cdc.analysis.shortfall import SETTLE_STEPS
 from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.envs.formation import SUCCESS_DISTANCE, assignment_outcome
+from torchrl_cdc.envs.line import line_targets
 from torchrl_cdc.keys import AGENTS
 
 PROBE_HIDDEN = 128
-
-
-def line_targets(landmarks: Tensor, n_agents: int) -> Tensor:
-    """Line's targets (..., N, 2): ``N`` evenly spaced points from ``L0`` to ``L1`` inclusive,
-    for landmarks (..., 2, 2), as the scenario places them at reset."""
-    fractions = torch.linspace(0, 1, n_agents, dtype=landmarks.dtype, device=landmarks.device)
-    start, end = landmarks[..., :1, :], landmarks[..., 1:2, :]
-    return start + fractions.view(-1, 1) * (end - start)
+# Line's observation is [vel, pos, L0 - pos, L1 - pos]: the probes' own view drops vel.
+OWN_VIEW = slice(2, 8)
+PROBES = ("position", "message", "with_message", "with_rank")
 
 
 def probe_data(rollout: CommunicationRollout) -> dict[str, Tensor]:
-    """Per agent and step (rows ``E * T * N``): the observation, ``m_u``, the displacement to
-    the matched target, the agent's rank along the segment, the episode each row comes from and
-    whether it is one of the episode's last steps (``late``, where the shortfall is measured)."""
+    """Per agent and step (rows ``E * T * N``): the agent's own view (position and landmark
+    offsets), ``m_u``, its rank along the segment (0 nearest ``L0``, 1 nearest ``L1``), the
+    displacement to its matched target, the episode each row comes from and whether it is one
+    of the episode's last steps (``late``, where the shortfall is measured)."""
     if rollout.scenario != "line":
         raise ValueError(f"the message probe covers line runs, not {rollout.scenario!r}")
     if AGENTS.message not in rollout.rollout.keys(True):
         raise ValueError("the rollout was recorded without the messages (messages=True)")
-    if not bool((rollout.lengths == rollout.lengths[0]).all()):
-        raise ValueError("the probe needs full-length episodes (no termination on success)")
-    episodes, steps, n_agents = rollout.n_episodes, int(rollout.lengths[0]), rollout.n_agents
+    steps = rollout.rollout.shape[1]
+    if not bool((rollout.lengths == steps).all()):
+        raise ValueError(f"the probe needs episodes of all {steps} steps (none ending early)")
+    episodes, n_agents = rollout.n_episodes, rollout.n_agents
     positions = rollout.positions[:, :steps]  # where each step's observation was taken
-    targets = line_targets(rollout.landmarks[:, :steps], n_agents)
+    start, end = rollout.landmarks[:, :steps, 0], rollout.landmarks[:, :steps, 1]
+    targets = line_targets(start, end - start, n_agents).reshape(-1, n_agents, 2)
     flat_positions = positions.reshape(-1, n_agents, 2)
-    flat_targets = targets.reshape(-1, n_agents, 2)
-    assignment = assignment_outcome(flat_positions, flat_targets)["assignment"]
-    matched = flat_targets.gather(1, assignment.unsqueeze(-1).expand(-1, -1, 2))
-    # Privileged, for the reference probe: each agent's rank along the segment (0 at L0, 1 at
-    # L1), what counting the others ahead of it would give.
-    start, end = rollout.landmarks[:, :steps, :1], rollout.landmarks[:, :steps, 1:2]
-    along = ((positions - start) * (end - start)).sum(-1)
+    assignment = assignment_outcome(flat_positions, targets)["assignment"]
+    matched = targets.gather(1, assignment.unsqueeze(-1).expand(-1, -1, 2))
+    along = ((positions - start.unsqueeze(2)) * (end - start).unsqueeze(2)).sum(-1)
     rank = along.argsort(-1).argsort(-1).float() / max(n_agents - 1, 1)
-    observation = rollout.rollout[AGENTS.observation][:, :steps]
-    message = rollout.rollout[AGENTS.message][:, :steps]
+    observation = rollout.rollout[AGENTS.observation]
+    message = rollout.rollout[AGENTS.message]
     episode = torch.arange(episodes).view(-1, 1, 1).expand(episodes, steps, n_agents)
     step = torch.arange(steps).view(1, -1, 1).expand(episodes, steps, n_agents)
     return {
-        "observation": observation.reshape(-1, observation.shape[-1]).float(),
+        "own_view": observation[..., OWN_VIEW].reshape(-1, OWN_VIEW.stop - OWN_VIEW.start).float(),
         "message": message.reshape(-1, message.shape[-1]).float(),
         "rank": rank.reshape(-1, 1),
         "displacement": (matched - flat_positions).reshape(-1, 2).float(),
@@ -77,77 +76,88 @@ def fit_probe(
     train_inputs: Tensor,
     train_targets: Tensor,
     test_inputs: Tensor,
-    test_targets: Tensor,
     *,
     steps: int,
     seed: int,
     batch_size: int = 1024,
 ) -> Tensor:
-    """Fit an MLP (two hidden layers) with Adam on standardised inputs; returns the held-out
-    error of each test row (the distance between predicted and true displacement)."""
-    generator = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
-    mean, std = train_inputs.mean(0), train_inputs.std(0).clamp_min(1e-6)
-    probe = nn.Sequential(
-        nn.Linear(train_inputs.shape[-1], PROBE_HIDDEN),
-        nn.ReLU(),
-        nn.Linear(PROBE_HIDDEN, PROBE_HIDDEN),
-        nn.ReLU(),
-        nn.Linear(PROBE_HIDDEN, train_targets.shape[-1]),
-    )
-    optimiser = torch.optim.Adam(probe.parameters(), lr=1e-3)
-    scaled = (train_inputs - mean) / std
-    for _ in range(steps):
-        rows = torch.randint(len(scaled), (batch_size,), generator=generator)
-        loss = (probe(scaled[rows]) - train_targets[rows]).pow(2).sum(-1).mean()
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-    with torch.no_grad():
-        predicted = probe((test_inputs - mean) / std)
-    return torch.linalg.vector_norm(predicted - test_targets, dim=-1)
+    """Fit an MLP (two hidden layers) with Adam on standardised inputs; returns its
+    predictions for ``test_inputs``. Torch's global generator is left as it was."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        mean, std = train_inputs.mean(0), train_inputs.std(0).clamp_min(1e-6)
+        probe = nn.Sequential(
+            nn.Linear(train_inputs.shape[-1], PROBE_HIDDEN),
+            nn.ReLU(),
+            nn.Linear(PROBE_HIDDEN, PROBE_HIDDEN),
+            nn.ReLU(),
+            nn.Linear(PROBE_HIDDEN, train_targets.shape[-1]),
+        )
+        optimiser = torch.optim.Adam(probe.parameters(), lr=1e-3)
+        scaled = (train_inputs - mean) / std
+        for _ in range(steps):
+            rows = torch.randint(len(scaled), (batch_size,))
+            loss = (probe(scaled[rows]) - train_targets[rows]).pow(2).sum(-1).mean()
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        with torch.no_grad():
+            return probe((test_inputs - mean) / std)
+
+
+def probe_inputs(data: dict[str, Tensor]) -> dict[str, Tensor]:
+    """The inputs of each of :data:`PROBES`."""
+    own, message = data["own_view"], data["message"]
+    return {
+        "position": own,
+        "message": message,
+        "with_message": torch.cat((own, message), dim=-1),
+        "with_rank": torch.cat((own, data["rank"]), dim=-1),
+    }
 
 
 def message_probe(
-    rollout: CommunicationRollout, *, steps: int = 3000, held_out: float = 0.2, seed: int = 0
+    rollout: CommunicationRollout, *, steps: int = 2000, folds: int = 5, seed: int = 0
 ) -> dict[str, float]:
-    """Probe errors without and with ``m_u``, on held-out episodes of ``rollout``.
+    """Held-out errors of :data:`PROBES` on ``rollout``'s episodes.
 
-    Returns, over every held-out step and (suffix ``_late``) over the last
-    :data:`~torchrl_cdc.analysis.shortfall.SETTLE_STEPS` of each episode: the mean error
-    (distance units) of the displacement to the matched target predicted from the observation
-    alone (``error_observation``) and from the observation and ``m_u``
-    (``error_with_message``) and, for reference, from the observation and the agent's rank
-    along the segment (``error_with_rank``, privileged: no agent observes it), the error of
-    predicting no displacement (``error_none``, the mean matched distance), and the share of
-    rows each probe places within the success distance of the target (``within_success_*``).
+    Returns, over every step and (suffix ``_late``) over the last
+    :data:`~torchrl_cdc.analysis.shortfall.SETTLE_STEPS` of each episode: ``error_<probe>``,
+    the mean distance between the predicted and the true displacement to the matched target;
+    ``error_none``, that of predicting no displacement (the mean matched distance);
+    ``within_success_<probe or none>``, the share of rows placed within the success distance
+    of the target; and ``gain_message`` with ``gain_message_std``, the mean over folds of
+    ``error_position - error_with_message`` and its spread.
     """
     check_positive_int("steps", steps)
-    if not 0 < held_out < 1:
-        raise ValueError(f"held_out must be in (0, 1), got {held_out}")
+    if folds < 2:
+        raise ValueError(f"folds must be at least 2, got {folds}")
+    if rollout.n_episodes < folds:
+        raise ValueError(f"{rollout.n_episodes} episodes cannot make {folds} folds")
     data = probe_data(rollout)
-    episodes = rollout.n_episodes
-    tested = max(1, round(held_out * episodes))
-    if tested >= episodes:
-        raise ValueError(f"{episodes} episodes leave none to fit the probe on")
-    test = data["episode"] >= episodes - tested
     target = data["displacement"]
-    windows = {"": torch.ones_like(data["late"][test]), "_late": data["late"][test]}
-    errors = {"none": target[test].norm(dim=-1)}
-    inputs = {
-        "observation": data["observation"],
-        "with_message": torch.cat((data["observation"], data["message"]), dim=-1),
-        "with_rank": torch.cat((data["observation"], data["rank"]), dim=-1),
-    }
-    for name, features in inputs.items():
-        errors[name] = fit_probe(
-            features[~test], target[~test], features[test], target[test], steps=steps, seed=seed
-        )
+    fold = data["episode"] * folds // rollout.n_episodes  # whole episodes per fold
+    errors = {"none": target.norm(dim=-1)}
+    for name, features in probe_inputs(data).items():
+        predicted = torch.empty_like(target)
+        for held_out in range(folds):
+            test = fold == held_out
+            predicted[test] = fit_probe(
+                features[~test], target[~test], features[test], steps=steps, seed=seed + held_out
+            )
+        errors[name] = (predicted - target).norm(dim=-1)
     result = {}
-    for suffix, rows in windows.items():
+    for suffix, rows in {"": torch.ones_like(data["late"]), "_late": data["late"]}.items():
         for name, error in errors.items():
             result[f"error_{name}{suffix}"] = float(error[rows].mean())
-            if name != "none":
-                within = (error[rows] < SUCCESS_DISTANCE).double().mean()
-                result[f"within_success_{name}{suffix}"] = float(within)
+            within = (error[rows] < SUCCESS_DISTANCE).double().mean()
+            result[f"within_success_{name}{suffix}"] = float(within)
+        gains = torch.stack(
+            [
+                (errors["position"] - errors["with_message"])[rows & (fold == k)].mean()
+                for k in range(folds)
+            ]
+        )
+        result[f"gain_message{suffix}"] = float(gains.mean())
+        result[f"gain_message{suffix}_std"] = float(gains.std(correction=0))
     return result

@@ -39,6 +39,13 @@ TURN_STEP = math.radians(5)
 TURN_CANDIDATES = 72  # a full turn in 5 degree steps
 
 
+def line_targets(start: torch.Tensor, span: torch.Tensor, n_agents: int) -> torch.Tensor:
+    """The targets (..., N, 2): ``N`` evenly spaced points from ``start`` to ``start + span``
+    inclusive, for ``start`` and ``span`` (..., 2)."""
+    fractions = torch.linspace(0, 1, n_agents, device=start.device).view(-1, 1)
+    return start.unsqueeze(-2) + fractions * span.unsqueeze(-2)
+
+
 class LineScenario(TargetMatchingScenario):
     """Line Control: spread evenly along the segment between the two landmarks."""
 
@@ -66,8 +73,7 @@ class LineScenario(TargetMatchingScenario):
         direction = torch.cat((angle.cos(), angle.sin()), dim=-1)  # [b, 2]
         end = start + LINE_LENGTH * direction
         landmarks = torch.stack((start, end), dim=1)
-        fractions = torch.linspace(0, 1, self.n_agents, device=device).view(1, -1, 1)
-        targets = start.unsqueeze(1) + fractions * (LINE_LENGTH * direction).unsqueeze(1)
+        targets = line_targets(start, LINE_LENGTH * direction, self.n_agents)
         self.place(self.world.landmarks, landmarks, env_index)
         self.store(self.landmark_pos, landmarks, env_index)
         self.store(self.target_pos, targets, env_index)
