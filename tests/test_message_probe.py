@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import json
 
@@ -124,8 +125,15 @@ def test_each_fold_is_predicted_by_probes_fitted_on_the_other_episodes(line_run,
     assert seen == [(2 * per_episode, 2 * per_episode)] * (2 * len(PROBES))
 
 
-def test_message_probe_script(line_run, tmp_path):
+def quick_script(monkeypatch):
+    """The script, its probes fitted for a few steps: these tests check its rows, not fits."""
     script = load_script("benchmarks/message_probe.py")
+    monkeypatch.setattr(script, "message_probe", functools.partial(message_probe, steps=5))
+    return script
+
+
+def test_message_probe_script(line_run, tmp_path, monkeypatch):
+    script = quick_script(monkeypatch)
     out = tmp_path / "probe.json"
     (row,) = script.main([str(line_run), "--episodes", "5", "--out", str(out)])
     assert row["n_agents"] == 4 and row["run"] == "line"
@@ -134,8 +142,8 @@ def test_message_probe_script(line_run, tmp_path):
     assert "| `line` | 4 |" in out.with_suffix(".md").read_text()
 
 
-def test_a_checkpoint_pattern_gives_a_row_per_kept_policy(line_run, tmp_path, capsys):
-    script = load_script("benchmarks/message_probe.py")
+def test_a_checkpoint_pattern_gives_a_row_per_kept_policy(line_run, tmp_path, capsys, monkeypatch):
+    script = quick_script(monkeypatch)
     kept = sorted(path.name for path in (line_run / "checkpoints").glob("policy_*.pt"))
     assert kept  # the tiny run keeps its evaluation's policy
     out = tmp_path / "over_training.json"
