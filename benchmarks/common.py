@@ -214,7 +214,7 @@ def write_page(result: Path, text: str) -> Path:
 
 
 def per_run_report(
-    argv: list[str],
+    argv: list[str] | None,
     *,
     description: str,
     script: str,
@@ -224,7 +224,8 @@ def per_run_report(
     table: Callable[[list[dict]], str],
     header: str,
 ) -> list[dict]:
-    """The ``RUN_DIR ... [--episodes E] [--out PATH]`` scripts: one row per run directory.
+    """The ``RUN_DIR ... [--episodes E] [--out PATH]`` scripts: one row per run directory
+    (``argv`` None: the command line's).
 
     ``row_of(run_dir, episodes, checkpoint)`` measures one checkpoint of a run (a
     ``ValueError`` is reported as a usage error); ``--checkpoint`` names it (``best.pt``) or,

@@ -55,7 +55,7 @@ HEADER = (
 
 def main(argv: list[str] | None = None) -> list[dict]:
     return per_run_report(
-        sys.argv[1:] if argv is None else argv,
+        argv,
         description=__doc__,
         script="rest_probe.py",
         out_name="rest_probe.json",

@@ -73,7 +73,7 @@ HEADER = (
 
 def main(argv: list[str] | None = None) -> list[dict]:
     return per_run_report(
-        sys.argv[1:] if argv is None else argv,
+        argv,
         description=__doc__,
         script="shortfall.py",
         out_name="shortfall.json",

@@ -28,12 +28,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, clashing_flags, write_page, write_result  # noqa: E402
+from common import RESULTS, ROOT, clashing_flags, write_page, write_result  # noqa: E402
 
 from torchrl_cdc.training.checkpoint import save_text  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-
 
 # Set by the search for every trial (as are the searched flags), so a value after ``--`` would
 # be ignored or break every trial.
