@@ -223,6 +223,10 @@ def per_run_report(
     row_of: Callable[[Path, int, str], dict[str, Any]],
     table: Callable[[list[dict]], str],
     header: str,
+    checkpoint_help: str = (
+        "the checkpoint measured in each run, or a pattern ('policy_*.pt': every policy "
+        "kept at an evaluation, one row each in name order, which is frame order)"
+    ),
 ) -> list[dict]:
     """The ``RUN_DIR ... [--episodes E] [--out PATH]`` scripts: one row per run directory
     (``argv`` None: the command line's).
@@ -230,8 +234,9 @@ def per_run_report(
     ``row_of(run_dir, episodes, checkpoint)`` measures one checkpoint of a run (a
     ``ValueError`` is reported as a usage error); ``--checkpoint`` names it (``best.pt``) or,
     as a pattern such as ``'policy_*.pt'``, every matching checkpoint of each run, one row
-    each in name (frame) order. Writes the JSON (command, code version, episodes, rows) and,
-    beside it, a Markdown page of ``header``, the command and ``table(rows)``.
+    each in name (frame) order (``checkpoint_help`` says which a script takes). Writes the
+    JSON (command, code version, episodes, rows) and, beside it, a Markdown page of
+    ``header``, the command and ``table(rows)``.
     """
     parser = argparse.ArgumentParser(
         description=description, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -242,8 +247,7 @@ def per_run_report(
     parser.add_argument(
         "--checkpoint",
         default="best.pt",
-        help="the checkpoint measured in each run, or a pattern ('policy_*.pt': every policy "
-        "kept at an evaluation, one row each in name order, which is frame order)",
+        help=checkpoint_help,
     )
     args = parser.parse_args(argv)
     run_command = script_command(script, argv)

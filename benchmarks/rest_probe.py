@@ -1,7 +1,7 @@
 """Does a trained Formation/Line team rest at the optimum? (see torchrl_cdc.analysis.rest)
 
     python benchmarks/rest_probe.py RUN_DIR [RUN_DIR ...] [--episodes 200]
-        [--out benchmarks/results/rest_probe.json]
+        [--checkpoint best.pt] [--out benchmarks/results/rest_probe.json]
 
 Each run's best training checkpoint (the critic is needed: policy-only checkpoints are refused);
 writes the JSON (command, code version, one row per run) and a Markdown table beside it (``.md``).
@@ -66,6 +66,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         },
         table=table,
         header=HEADER,
+        checkpoint_help="the full checkpoint measured in each run (best.pt, last.pt): the critic "
+        "is needed, so an evaluation's policy_<frames>.pt is refused",
     )
 
 

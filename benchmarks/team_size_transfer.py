@@ -1,7 +1,7 @@
 """Team-size transfer of CDC (paper Appendix A, "Varying the number of agents").
 
     python benchmarks/team_size_transfer.py RUN_DIR [RUN_DIR ...] [--team-sizes N [N ...]]
-        [--episodes 100] [--out benchmarks/results/team_size_transfer.json]
+        [--episodes 100] [--checkpoint best.pt] [--out benchmarks/results/team_size_transfer.json]
 
 Each RUN_DIR is a trained run (CDC trained with 4 agents, as in the paper's appendix, or with
 10, the scalable sizes); its greedy policy is evaluated with every team size (by default 3 to 8
@@ -52,7 +52,12 @@ def make_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=EVALUATION_SEED)
-    parser.add_argument("--checkpoint", default="best.pt", choices=("best.pt", "last.pt"))
+    parser.add_argument(
+        "--checkpoint",
+        default="best.pt",
+        help="the file in each run's checkpoints/ that is evaluated: best.pt, last.pt or an "
+        "evaluation's policy_<frames>.pt",
+    )
     parser.add_argument(
         "--out",
         type=json_path,

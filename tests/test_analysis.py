@@ -6,6 +6,7 @@ existence, shapes and finite values (not for quality: the policies are barely tr
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -299,6 +300,20 @@ def test_team_size_transfer_script(runs, tmp_path, monkeypatch):
     assert ["farthest_distance |" in header for header in headers] == [False, True]
 
 
+def test_team_size_transfer_script_takes_any_kept_checkpoint(runs, tmp_path, capsys):
+    """An evaluation's policy file, as the loader accepts; a missing one is a usage error."""
+    script = load_script("benchmarks/team_size_transfer.py")
+    kept = sorted((runs["formation"] / "checkpoints").glob("policy_*.pt"))[-1].name
+    out = tmp_path / "transfer.json"
+    argv = [str(runs["formation"]), "--team-sizes", "3", "--episodes", "2", "--out", str(out)]
+    script.main([*argv, "--checkpoint", kept])
+    assert [report["checkpoint"] for report in json.loads(out.read_text())["runs"]] == [kept]
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        script.main([*argv, "--checkpoint", "policy_0000000001.pt"])
+    assert "policy_0000000001.pt" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("continuous", [True, False])
 def test_ippo_heat_kernel_recipe_learns_a_step(continuous):
     env = make_env("formation", 3, 2, seed=0, continuous_actions=continuous)
@@ -364,6 +379,22 @@ def test_shortfall_script_splits_the_matched_distance(runs, tmp_path, capsys):
     with pytest.raises(SystemExit):
         script.main([str(runs["pack"]), "--episodes", "2", "--out", str(tmp_path / "p.json")])
     assert "a pack run; shortfall covers ('formation', 'line')" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("script_name", "offers_pattern"),
+    [("shortfall.py", True), ("message_probe.py", True), ("rest_probe.py", False)],
+)
+def test_report_scripts_help_offers_only_the_checkpoints_they_take(
+    capsys, script_name, offers_pattern
+):
+    """rest_probe needs the critic, so its help does not offer the policy-only files."""
+    script = load_script(f"benchmarks/{script_name}")
+    with pytest.raises(SystemExit):
+        script.main(["--help"])
+    offered = " ".join(capsys.readouterr().out.split())
+    assert ("'policy_*.pt': every policy" in offered) is offers_pattern
+    assert ("policy_<frames>.pt is refused" in offered) is not offers_pattern
 
 
 @pytest.mark.parametrize("script_name", ["shortfall.py", "rest_probe.py", "team_size_transfer.py"])
@@ -538,3 +569,53 @@ def test_frames_of_a_rollout_without_the_graph_draw_the_agents_alone(tmp_path):
     assert [p.name for p in frames] == ["frame_001.png", "frame_004.png"]
     assert save_frame_strip(rollout, 0, tmp_path / "strip.png", [0, 3]).stat().st_size > 0
     assert save_gif(rollout, 0, tmp_path / "episode.gif").stat().st_size > 0
+
+
+def test_collision_timing_counts_the_tasks_pairs_per_stretch():
+    from torchrl_cdc.analysis.collisions import collision_timing
+
+    steps, n_agents = 6, 3
+    positions = torch.zeros(2, steps + 1, n_agents, 2)
+    positions[..., 0] = torch.tensor([0.0, 1.0, 2.0])  # apart: 1.0 > 2 * 0.15
+    # Episode 0: agents 0 and 1 touch after steps 0 and 5 (position indices 1 and 6);
+    # episode 1 (it ends after 4 steps): all three touch after step 1, and after step 4, past
+    # its end, which does not count.
+    positions[0, 1, 1, 0] = positions[0, 6, 1, 0] = 0.2
+    positions[1, 2] = 0.0
+    positions[1, 5] = 0.0
+    rollout = dataclasses.replace(
+        _rollout_of(positions, torch.zeros(2, steps, n_agents), torch.tensor([steps, 4])),
+        scenario="navigation",
+        landmarks=torch.zeros(2, steps + 1, n_agents, 2),
+    )
+    timing = collision_timing(rollout)
+    assert timing["collisions"] == pytest.approx((2 + 3) / 2)
+    assert timing["stretches"] == [
+        {"steps": "1-2", "collisions": pytest.approx((1 + 3) / 2)},
+        {"steps": "3-4", "collisions": 0.0},
+        {"steps": "5-6", "collisions": pytest.approx(1 / 2)},
+    ]
+    with pytest.raises(ValueError, match="a line run; collision timing covers navigation"):
+        collision_timing(dataclasses.replace(rollout, scenario="line"))
+
+
+def test_collision_timing_script_matches_the_metric_of_a_shipped_navigation_run(tmp_path):
+    from torchrl_cdc.analysis.collisions import collision_timing
+    from torchrl_cdc.analysis.rollout import rollout_run
+
+    run = ROOT / "benchmarks/results/runs/cdc_navigation_N10_s0"
+    rollout, _ = rollout_run(run, episodes=3, graph=False)
+    timing = collision_timing(rollout)
+    assert timing["collisions"] == pytest.approx(float(rollout.metrics["collisions"].mean()))
+    assert timing["collisions"] > 0
+    assert sum(stretch["collisions"] for stretch in timing["stretches"]) == pytest.approx(
+        timing["collisions"]
+    )
+    script = load_script("benchmarks/collision_timing.py")
+    out = tmp_path / "timing.json"
+    [row] = script.main([str(run), "--episodes", "3", "--out", str(out)])
+    assert row["collisions"] == pytest.approx(timing["collisions"])
+    assert row["coverage"] == pytest.approx(row["reward"] + row["collisions"])
+    assert "| run | N | frames | reward | coverage | collisions | steps 1-8 |" in (
+        out.with_suffix(".md").read_text()
+    )

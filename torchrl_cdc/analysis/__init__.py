@@ -11,6 +11,7 @@ Built on the training layer (it loads run directories), so it sits beside
 * :mod:`.shortfall`: whether Formation/Line agents miss their targets by shape or by spacing.
 * :mod:`.critic_fit`: how fast each shape of the recurrent critic fits a fixed behaviour's value.
 * :mod:`.message_probe`: whether a Line agent's message tells it where its target is.
+* :mod:`.collisions`: when in the episode a Navigation team collides.
 """
 
 from torchrl_cdc.analysis.centrality import (
@@ -19,6 +20,7 @@ from torchrl_cdc.analysis.centrality import (
     degree_table_markdown,
     eigenvector_centrality,
 )
+from torchrl_cdc.analysis.collisions import collision_timing
 from torchrl_cdc.analysis.communication import analyse_communication
 from torchrl_cdc.analysis.message_probe import message_probe
 from torchrl_cdc.analysis.rest import rest_probe
@@ -38,6 +40,7 @@ __all__ = [
     "LoadedRun",
     "analyse_communication",
     "capture_message_weights",
+    "collision_timing",
     "degree_centrality",
     "degree_statistics",
     "degree_table_markdown",
