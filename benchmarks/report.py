@@ -514,6 +514,8 @@ ANALYSES_PAGE = [
     "- Which critic shape fits a fixed behaviour's value fastest: [critic_fit.md](critic_fit.md).",
     "- What each task allows: the scripted oracle (privileged state) and the random policy on",
     "  every task at both sizes, [oracle.md](oracle.md).",
+    "- When Navigation N = 10 teams collide, by third of the episode, and their coverage term:",
+    "  [collision_timing_navigation_N10.md](collision_timing_navigation_N10.md).",
     "",
 ]
 
