@@ -619,3 +619,76 @@ def test_collision_timing_script_matches_the_metric_of_a_shipped_navigation_run(
     assert "| run | N | frames | reward | coverage | collisions | steps 1-8 |" in (
         out.with_suffix(".md").read_text()
     )
+
+
+def _ranked_rollout():
+    """Three agents on a line at x = 0, 1, 3 (so each one's others, nearest first, are known),
+    two steps; the second episode ends after one, and its step past the end would change
+    every number if it counted."""
+    from tensordict import TensorDict
+
+    from torchrl_cdc.analysis.rollout import CommunicationRollout
+
+    heat = torch.tensor([[0.4, 0.45, 0.15], [0.45, 0.1, 0.45], [0.15, 0.45, 0.4]])
+    heat = heat.expand(2, 2, 3, 3).clone()
+    positions = torch.zeros(2, 3, 3, 2)
+    positions[..., 0] = torch.tensor([0.0, 1.0, 3.0])
+    positions[1, 1, :, 0] = torch.tensor([5.0, 0.0, 0.1])
+    heat[1, 1] = torch.tensor([[0.0, 0.9, 0.1], [0.9, 0.0, 0.1], [0.1, 0.9, 0.0]])
+    strength = heat * (1 - torch.eye(3))
+    td = TensorDict({"agents": {"connectivity": strength}}, [2, 2])
+    return CommunicationRollout(
+        scenario="formation",
+        heat_kernel=heat,
+        positions=positions,
+        landmarks=torch.zeros(2, 3, 3, 2),
+        lengths=torch.tensor([2, 1]),
+        leaders=(),
+        metrics={},
+        rollout=td,
+    )
+
+
+def test_weight_by_distance_ranks_each_agents_others_nearest_first():
+    from torchrl_cdc.analysis.proximity import weight_by_distance
+
+    by_distance = weight_by_distance(_ranked_rollout())
+    assert by_distance["steps"] == 3
+    assert by_distance["uniform_share"] == 0.5
+    # Agent 0 puts 0.45 of its 0.6 off itself on agent 1 (nearest), agent 1 splits evenly,
+    # agent 2 puts 0.45 of 0.6 on agent 1 (nearest): (0.75 + 0.5 + 0.75) / 3.
+    assert by_distance["share_by_rank"] == pytest.approx([2 / 3, 1 / 3])
+    assert by_distance["strength_by_rank"] == pytest.approx([0.45, (0.15 + 0.45 + 0.15) / 3])
+    # Pairs (0,1), (0,2), (1,2): H 0.45, 0.15, 0.45 against distances 1, 3, 2.
+    assert by_distance["corr_H_with_distance"] == pytest.approx(-0.3 / math.sqrt(0.06 * 2))
+    assert by_distance["nearest_distance"] == pytest.approx(4 / 3)
+    assert by_distance["farthest_distance"] == pytest.approx(8 / 3)
+
+
+def test_weight_by_distance_refuses_what_it_cannot_rank():
+    from torchrl_cdc.analysis.proximity import weight_by_distance
+
+    rollout = _ranked_rollout()
+    with pytest.raises(ValueError, match="without the communication graph"):
+        weight_by_distance(dataclasses.replace(rollout, heat_kernel=None))
+    two = dataclasses.replace(
+        rollout,
+        heat_kernel=rollout.heat_kernel[..., :2, :2],
+        positions=rollout.positions[:, :, :2],
+    )
+    with pytest.raises(ValueError, match="3 agents or more, got 2"):
+        weight_by_distance(two)
+
+
+def test_connectivity_stats_script_writes_the_weights_by_distance(tmp_path, monkeypatch):
+    script = load_script("benchmarks/connectivity_stats.py")
+    monkeypatch.setattr(sys.modules["common"], "RESULTS", tmp_path)
+    run = ROOT / "torchrl_cdc/pretrained/formation_N4"
+    monkeypatch.setattr("sys.argv", ["connectivity_stats.py", str(run), "--episodes", "2"])
+    script.main()
+    written = json.loads((tmp_path / "connectivity_formation_N4.json").read_text())
+    assert written["stats"]["steps"] == 100
+    by_distance = written["by_distance"]
+    assert len(by_distance["share_by_rank"]) == 3
+    assert sum(by_distance["share_by_rank"]) == pytest.approx(1)
+    assert -1 <= by_distance["corr_H_with_distance"] <= 1

@@ -12,6 +12,7 @@ Built on the training layer (it loads run directories), so it sits beside
 * :mod:`.critic_fit`: how fast each shape of the recurrent critic fits a fixed behaviour's value.
 * :mod:`.message_probe`: whether a Line agent's message tells it where its target is.
 * :mod:`.collisions`: when in the episode a Navigation team collides.
+* :mod:`.proximity`: whether the message weights favour near agents.
 """
 
 from torchrl_cdc.analysis.centrality import (
@@ -23,6 +24,7 @@ from torchrl_cdc.analysis.centrality import (
 from torchrl_cdc.analysis.collisions import collision_timing
 from torchrl_cdc.analysis.communication import analyse_communication
 from torchrl_cdc.analysis.message_probe import message_probe
+from torchrl_cdc.analysis.proximity import weight_by_distance
 from torchrl_cdc.analysis.rest import rest_probe
 from torchrl_cdc.analysis.rollout import (
     CommunicationRollout,
@@ -54,4 +56,5 @@ __all__ = [
     "shortfall",
     "team_size_transfer",
     "transfer_table_markdown",
+    "weight_by_distance",
 ]
