@@ -95,20 +95,21 @@ def test_profile_update_refuses_flags_it_would_ignore(monkeypatch, capsys):
     ],
 )
 def test_timing_scripts_refuse_an_unusable_output_or_count_before_any_work(
-    tmp_path, script, flags, message
+    tmp_path, monkeypatch, capsys, script, flags, message
 ):
-    """They used to fail after minutes of timing (a folder as --output, a median of nothing)."""
-    import os
-    import subprocess
+    """They used to fail after minutes of timing (a folder as --output, a median of nothing).
+
+    In this process (a subprocess per case paid the imports again, about 8 s each), with the
+    results folder moved out of the repository in case a script does not refuse."""
     import sys
-    from pathlib import Path
 
     (tmp_path / "file.json").write_text("")
     (tmp_path / "folder.json").mkdir()
-    root = Path(__file__).resolve().parents[1]
-    command = [sys.executable, f"benchmarks/{script}"]
-    command += [flag.format(folder=tmp_path) for flag in flags]
-    env = {**os.environ, "TORCHRL_CDC_RESULTS": str(tmp_path / "results")}
-    done = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 2 and message in done.stderr, done.stderr
+    module = load_script(f"benchmarks/{script}")
+    monkeypatch.setattr(sys.modules["common"], "RESULTS", tmp_path / "results")
+    monkeypatch.setattr("sys.argv", [script, *(flag.format(folder=tmp_path) for flag in flags)])
+    with pytest.raises(SystemExit) as exited:
+        module.main()
+    error = capsys.readouterr().err
+    assert exited.value.code == 2 and message in error, error
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.json", "folder.json"]
