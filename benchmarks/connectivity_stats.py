@@ -3,10 +3,7 @@
 Rolls out greedy episodes of a run (or a shipped policy) and summarises, over every step and
 off-diagonal pair, the edge strengths ``s_uv = sigmoid(phi_s(c_uv))`` (how many are saturated:
 below 0.01 or above 0.99, the "dead" and "always on" edges) and the weights ``H_uv`` of Eq. 6
-(self-weight, the share each agent reads from the others, corr(H, S) within a step), and how
-the weights fall with distance (``torchrl_cdc.analysis.proximity``: the share of an agent's
-weight on its nearest, second nearest, ... other agent, against 1 / (N - 1) for a kernel blind
-to distance).
+(self-weight, the share each agent reads from the others, corr(H, S) within a step).
 
     python benchmarks/connectivity_stats.py torchrl_cdc/pretrained/formation_N4 --episodes 50
 """
@@ -24,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import repository_path, write_result  # noqa: E402
 from heat_kernel_weights import weight_stats  # noqa: E402
 
-from torchrl_cdc.analysis import rollout_run, weight_by_distance  # noqa: E402
+from torchrl_cdc.analysis import rollout_run  # noqa: E402
 from torchrl_cdc.keys import AGENTS  # noqa: E402
 
 
@@ -52,7 +49,6 @@ def main() -> None:
         "strength_above_0.99": float((s_off > 0.99).double().mean()),
         **weight_stats(strength, heat),
     }
-    by_distance = weight_by_distance(rollout)
     name = args.name or args.run_dir.name
     path = write_result(
         f"connectivity_{name}.json",
@@ -61,14 +57,10 @@ def main() -> None:
             "checkpoint_frames": loaded.checkpoint_frames,
             "episodes": args.episodes,
             "stats": stats,
-            "by_distance": by_distance,
         },
     )
     for key, value in stats.items():
         print(f"{key:>32}: {value:.4g}")
-    for key, value in by_distance.items():
-        shown = " ".join(f"{v:.3f}" for v in value) if isinstance(value, list) else f"{value:.4g}"
-        print(f"{key:>32}: {shown}")
     print(f"wrote {path}")
 
 

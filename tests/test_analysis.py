@@ -654,6 +654,7 @@ def test_weight_by_distance_ranks_each_agents_others_nearest_first():
 
     by_distance = weight_by_distance(_ranked_rollout())
     assert by_distance["steps"] == 3
+    assert by_distance["self_weight"] == pytest.approx(0.3)
     assert by_distance["uniform_share"] == 0.5
     # Agent 0 puts 0.45 of its 0.6 off itself on agent 1 (nearest), agent 1 splits evenly,
     # agent 2 puts 0.45 of 0.6 on agent 1 (nearest): (0.75 + 0.5 + 0.75) / 3.
@@ -680,15 +681,18 @@ def test_weight_by_distance_refuses_what_it_cannot_rank():
         weight_by_distance(two)
 
 
-def test_connectivity_stats_script_writes_the_weights_by_distance(tmp_path, monkeypatch):
-    script = load_script("benchmarks/connectivity_stats.py")
-    monkeypatch.setattr(sys.modules["common"], "RESULTS", tmp_path)
+def test_weights_by_distance_script_tables_a_shipped_policy(tmp_path):
+    from torchrl_cdc.analysis.proximity import weight_by_distance
+    from torchrl_cdc.analysis.rollout import rollout_run
+
     run = ROOT / "torchrl_cdc/pretrained/formation_N4"
-    monkeypatch.setattr("sys.argv", ["connectivity_stats.py", str(run), "--episodes", "2"])
-    script.main()
-    written = json.loads((tmp_path / "connectivity_formation_N4.json").read_text())
-    assert written["stats"]["steps"] == 100
-    by_distance = written["by_distance"]
-    assert len(by_distance["share_by_rank"]) == 3
-    assert sum(by_distance["share_by_rank"]) == pytest.approx(1)
-    assert -1 <= by_distance["corr_H_with_distance"] <= 1
+    script = load_script("benchmarks/weights_by_distance.py")
+    out = tmp_path / "by_distance.json"
+    [row] = script.main([str(run), "--episodes", "2", "--out", str(out)])
+    rollout, _ = rollout_run(run, episodes=2)
+    assert row["share_by_rank"] == pytest.approx(weight_by_distance(rollout)["share_by_rank"])
+    assert row["steps"] == 100 and len(row["share_by_rank"]) == 3
+    assert sum(row["share_by_rank"]) == pytest.approx(1)
+    page = out.with_suffix(".md").read_text()
+    assert "| `formation_N4` | 4 | formation |" in page
+    assert " ".join(f"{share:.3f}" for share in row["share_by_rank"]) in page

@@ -18,12 +18,13 @@ from torchrl_cdc.keys import AGENTS
 
 
 def weight_by_distance(rollout: CommunicationRollout) -> dict:
-    """Mean share of each agent's off-diagonal weight ``H_uv`` on its ``k``-th nearest other
-    agent (``share_by_rank``, nearest first; ``uniform_share`` is ``1 / (N - 1)``), the mean
-    strength ``s_uv`` by the same rank, the mean within-step correlation of ``H_uv`` with the
-    distance ``|x_u - x_v|`` over the pairs (negative: nearer agents weigh more), and the mean
-    distance to the nearest and the farthest other agent. Steps after an episode's end do not
-    count; the positions are those ``H^t`` was built at.
+    """The mean self-weight ``H_uu``; the mean share of each agent's off-diagonal weight
+    ``H_uv`` on its ``k``-th nearest other agent (``share_by_rank``, nearest first;
+    ``uniform_share`` is ``1 / (N - 1)``); the mean strength ``s_uv`` by the same rank; the
+    mean within-step correlation of ``H_uv`` with the distance ``|x_u - x_v|`` over the pairs
+    (negative: nearer agents weigh more); and the mean distance to the nearest and the
+    farthest other agent. Steps after an episode's end do not count; the positions are those
+    ``H^t`` was built at.
     """
     if rollout.heat_kernel is None:
         raise ValueError("this rollout was recorded without the communication graph")
@@ -51,6 +52,7 @@ def weight_by_distance(rollout: CommunicationRollout) -> dict:
     ranked_distance = distance.gather(-1, nearest_first)
     return {
         "steps": heat.shape[0],
+        "self_weight": float(heat.diagonal(dim1=-2, dim2=-1).mean()),
         "uniform_share": 1 / (n - 1),
         "share_by_rank": share.mean((0, 1)).tolist(),
         "strength_by_rank": strength.gather(-1, nearest_first).mean((0, 1)).tolist(),
