@@ -516,6 +516,8 @@ ANALYSES_PAGE = [
     "  every task at both sizes, [oracle.md](oracle.md).",
     "- When Navigation N = 10 teams collide, by third of the episode, and their coverage term:",
     "  [collision_timing_navigation_N10.md](collision_timing_navigation_N10.md).",
+    "- Whether trained teams weigh near agents' messages more (H_uv by distance rank, every task):",
+    "  [weights_by_distance.md](weights_by_distance.md).",
     "",
 ]
 
