@@ -25,14 +25,18 @@ def table(rows: list[dict]) -> str:
     lines = [
         "| run | N | frames | reward | coverage | collisions | "
         + " | ".join(f"steps {steps}" for steps in stretches)
+        + " | path length | "
+        + " | ".join(f"motion {steps}" for steps in stretches)
         + " |",
-        "|---" * (len(stretches) + 6) + "|",
+        "|---" * (2 * len(stretches) + 7) + "|",
     ]
     for row in rows:
-        values = " | ".join(f"{stretch['collisions']:.1f}" for stretch in row["stretches"])
+        collisions = " | ".join(f"{stretch['collisions']:.1f}" for stretch in row["stretches"])
+        motion = " | ".join(f"{stretch['motion']:.3f}" for stretch in row["stretches"])
         lines.append(
             f"| `{row['run']}` | {row['n_agents']} | {row['frames']:,} | {row['reward']:.2f} "
-            f"| {row['coverage']:.2f} | {row['collisions']:.1f} | {values} |"
+            f"| {row['coverage']:.2f} | {row['collisions']:.1f} | {collisions} "
+            f"| {row['path_length']:.2f} | {motion} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -58,7 +62,9 @@ HEADER = (
     "episode (the task's metric; each costs the collision penalty, 1 by default), mean over "
     "episodes, then the same over each third of the episode's steps. `coverage`: the "
     "reward's other term, minus the summed distance from each landmark to its closest agent "
-    "(so reward = coverage - penalty × collisions)."
+    "(so reward = coverage - penalty × collisions). `path length`: the distance an agent "
+    "travels in an episode (mean over agents and episodes); `motion`: the mean distance an "
+    "agent moves in one step of each third (a team that settles on its landmarks slows down)."
 )
 
 

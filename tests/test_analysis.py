@@ -590,11 +590,18 @@ def test_collision_timing_counts_the_tasks_pairs_per_stretch():
     )
     timing = collision_timing(rollout)
     assert timing["collisions"] == pytest.approx((2 + 3) / 2)
+    # Agent 1 of episode 0 moves 0.8 in steps 1, 2 and 6; in episode 1 the three gather at 0
+    # after step 2 (they move 0, 1 and 2) and go back in step 3; its steps 5 and 6 do not count.
     assert timing["stretches"] == [
-        {"steps": "1-2", "collisions": pytest.approx((1 + 3) / 2)},
-        {"steps": "3-4", "collisions": 0.0},
-        {"steps": "5-6", "collisions": pytest.approx(1 / 2)},
+        {
+            "steps": "1-2",
+            "collisions": pytest.approx((1 + 3) / 2),
+            "motion": pytest.approx((0.8 / 3 + 0.8 / 3 + 0 + 1) / 4),
+        },
+        {"steps": "3-4", "collisions": 0.0, "motion": pytest.approx((0 + 0 + 1 + 0) / 4)},
+        {"steps": "5-6", "collisions": pytest.approx(1 / 2), "motion": pytest.approx(0.4 / 3)},
     ]
+    assert timing["path_length"] == pytest.approx((0.8 + 2) / 2)
     with pytest.raises(ValueError, match="a line run; collision timing covers navigation"):
         collision_timing(dataclasses.replace(rollout, scenario="line"))
 
@@ -616,8 +623,16 @@ def test_collision_timing_script_matches_the_metric_of_a_shipped_navigation_run(
     [row] = script.main([str(run), "--episodes", "3", "--out", str(out)])
     assert row["collisions"] == pytest.approx(timing["collisions"])
     assert row["coverage"] == pytest.approx(row["reward"] + row["collisions"])
-    assert "| run | N | frames | reward | coverage | collisions | steps 1-8 |" in (
-        out.with_suffix(".md").read_text()
+    page = out.with_suffix(".md").read_text()
+    assert "| run | N | frames | reward | coverage | collisions | steps 1-8 |" in page
+    assert "| path length | motion 1-8 | motion 9-17 | motion 18-25 |" in page
+
+    def steps_in(stretch: dict) -> int:  # "9-17" holds 9 steps; these episodes run to the end
+        first, last = map(int, stretch["steps"].split("-"))
+        return last - first + 1
+
+    assert row["path_length"] == pytest.approx(
+        sum(stretch["motion"] * steps_in(stretch) for stretch in row["stretches"])
     )
 
 
