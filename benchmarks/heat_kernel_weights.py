@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import write_result  # noqa: E402
 
+from torchrl_cdc.analysis.proximity import correlation  # noqa: E402
 from torchrl_cdc.modules import default_times, stable_heat_kernel  # noqa: E402
 from torchrl_cdc.training.cli import positive_int  # noqa: E402
 
@@ -44,9 +45,6 @@ def weight_stats(strength: torch.Tensor, heat: torch.Tensor) -> dict[str, float]
     off = ~torch.eye(n, dtype=torch.bool)
     h_off = heat[:, off].reshape(heat.shape[0], -1)
     s_off = strength[:, off].reshape(strength.shape[0], -1)
-    hc = h_off - h_off.mean(-1, keepdim=True)
-    sc = s_off - s_off.mean(-1, keepdim=True)
-    correlation = (hc * sc).sum(-1) / (hc.norm(dim=-1) * sc.norm(dim=-1)).clamp_min(1e-12)
     diagonal = heat.diagonal(dim1=-2, dim2=-1)
     return {
         "self_weight_mean": float(diagonal.mean()),
@@ -54,7 +52,7 @@ def weight_stats(strength: torch.Tensor, heat: torch.Tensor) -> dict[str, float]
         "off_diagonal_mean": float(h_off.mean()),
         "off_diagonal_std_within_graph": float(h_off.std(-1).mean()),
         "off_diagonal_max": float(h_off.max()),
-        "corr_H_with_S": float(correlation.mean()),
+        "corr_H_with_S": float(correlation(h_off, s_off).mean()),
         "weight_on_others": float((h_off.sum(-1) / heat.sum((-1, -2))).mean()),
     }
 

@@ -40,9 +40,9 @@ def collision_timing(rollout: CommunicationRollout, stretches: int = STRETCHES) 
         rollout.positions[:, 1:], rollout.landmarks[:, 1:], NavigationScenario.agent_radius
     )
     horizon = info["collisions"].shape[1]
-    within = torch.arange(horizon, device=rollout.lengths.device) < rollout.lengths.unsqueeze(1)
+    within = rollout.steps_within()
     per_step = info["collisions"] * within
-    moved = (rollout.positions[:, 1:] - rollout.positions[:, :-1]).norm(dim=-1).mean(-1) * within
+    moved = rollout.step_motion().mean(-1) * within
     episodes_at_step = within.sum(0)  # how many episodes each step counts
     bounds = torch.linspace(0, horizon, stretches + 1).round().long().tolist()
     return {

@@ -17,6 +17,14 @@ from torchrl_cdc.analysis.rollout import CommunicationRollout
 from torchrl_cdc.keys import AGENTS
 
 
+def correlation(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Pearson correlation of ``x`` and ``y`` over their last dimension, one per leading index
+    (0 where either is constant)."""
+    x = x - x.mean(-1, keepdim=True)
+    y = y - y.mean(-1, keepdim=True)
+    return (x * y).sum(-1) / (x.norm(dim=-1) * y.norm(dim=-1)).clamp_min(1e-12)
+
+
 def weight_by_distance(rollout: CommunicationRollout) -> dict:
     """The mean self-weight ``H_uu``; the mean share of each agent's off-diagonal weight
     ``H_uv`` on its ``k``-th nearest other agent (``share_by_rank``, nearest first;
@@ -31,11 +39,10 @@ def weight_by_distance(rollout: CommunicationRollout) -> dict:
     n = rollout.n_agents
     if n < 3:
         raise ValueError(f"ranking the others by distance needs 3 agents or more, got {n}")
-    steps = rollout.heat_kernel.shape[1]
-    within = torch.arange(steps, device=rollout.lengths.device) < rollout.lengths.unsqueeze(1)
+    within = rollout.steps_within()
     heat = rollout.heat_kernel[within].double()  # (steps, N, N)
     strength = rollout.rollout.get(AGENTS.connectivity)[within].double()
-    positions = rollout.positions[:, :steps][within].double()
+    positions = rollout.positions[:, :-1][within].double()
     distance = torch.cdist(positions, positions)
     self_pair = torch.eye(n, dtype=torch.bool, device=distance.device)
     # Nearest first; the agent itself, at infinity, is left out as the last.
@@ -43,12 +50,6 @@ def weight_by_distance(rollout: CommunicationRollout) -> dict:
     heat_by_rank = heat.gather(-1, nearest_first)
     share = heat_by_rank / heat_by_rank.sum(-1, keepdim=True).clamp_min(1e-12)
     upper = torch.triu(torch.ones(n, n, dtype=torch.bool, device=distance.device), 1)
-    pair_heat, pair_distance = heat[:, upper], distance[:, upper]
-    centred_heat = pair_heat - pair_heat.mean(-1, keepdim=True)
-    centred_distance = pair_distance - pair_distance.mean(-1, keepdim=True)
-    correlation = (centred_heat * centred_distance).sum(-1) / (
-        centred_heat.norm(dim=-1) * centred_distance.norm(dim=-1)
-    ).clamp_min(1e-12)
     ranked_distance = distance.gather(-1, nearest_first)
     return {
         "steps": heat.shape[0],
@@ -56,7 +57,7 @@ def weight_by_distance(rollout: CommunicationRollout) -> dict:
         "uniform_share": 1 / (n - 1),
         "share_by_rank": share.mean((0, 1)).tolist(),
         "strength_by_rank": strength.gather(-1, nearest_first).mean((0, 1)).tolist(),
-        "corr_H_with_distance": float(correlation.mean()),
+        "corr_H_with_distance": float(correlation(heat[:, upper], distance[:, upper]).mean()),
         "nearest_distance": float(ranked_distance[..., 0].mean()),
         "farthest_distance": float(ranked_distance[..., -1].mean()),
     }

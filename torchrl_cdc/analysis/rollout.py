@@ -95,6 +95,15 @@ class CommunicationRollout:
         """The episode average ``(sum_t H^t) / T`` of paper Fig. 6 (N, N)."""
         return self.episode_heat_kernel(episode).mean(0)
 
+    def steps_within(self) -> Tensor:
+        """(E, T) bool: the steps before each episode's end (those that count)."""
+        steps = self.positions.shape[1] - 1
+        return torch.arange(steps, device=self.lengths.device) < self.lengths.unsqueeze(1)
+
+    def step_motion(self) -> Tensor:
+        """(E, T, N): the distance each agent moves in each step."""
+        return torch.linalg.vector_norm(self.positions.diff(dim=1), dim=-1)
+
     def at_last_step(self, values: Tensor) -> Tensor:
         """``values`` (E, T, ...) at each episode's last step: (E, ...)."""
         return values[torch.arange(self.n_episodes), (self.lengths - 1).long()]

@@ -85,11 +85,9 @@ def settling(rollout: CommunicationRollout, steps: int = SETTLE_STEPS) -> dict[s
     """
     lengths = rollout.lengths.long()
     time = torch.arange(rollout.positions.shape[1] - 1, device=lengths.device)
-    last = (time >= (lengths - steps).clamp(min=0).unsqueeze(1)) & (
-        time < lengths.unsqueeze(1)
-    )  # (E, T): the episode's last `steps` steps
-    moved = torch.linalg.vector_norm(rollout.positions.diff(dim=1), dim=-1)  # (E, T, N)
-    late_motion = moved[last].mean().item()
+    # (E, T): the episode's last `steps` steps
+    last = (time >= (lengths - steps).clamp(min=0).unsqueeze(1)) & rollout.steps_within()
+    late_motion = rollout.step_motion()[last].mean().item()
     targets = rollout.rollout[("next", *AGENTS("info", "matched_target"))][..., 0]  # (E, T, N)
     changed = (targets.diff(dim=1) != 0).any(-1)  # (E, T - 1): step t + 1 against step t
     counted = last[:, 1:] & last[:, :-1]
