@@ -1,6 +1,7 @@
 """What a trained CDC policy's graph looks like: edge strengths S and message weights H.
 
-Rolls out greedy episodes of a run (or a shipped policy) and summarises, over every step and
+Rolls out greedy episodes of a run (or a shipped policy) and summarises
+(``torchrl_cdc.analysis.connectivity``), over every step before an episode's end and every
 off-diagonal pair, the edge strengths ``s_uv = sigmoid(phi_s(c_uv))`` (how many are saturated:
 below 0.01 or above 0.99, the "dead" and "always on" edges) and the weights ``H_uv`` of Eq. 6
 (self-weight, the share each agent reads from the others, corr(H, S) within a step).
@@ -14,45 +15,39 @@ import argparse
 import sys
 from pathlib import Path
 
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import repository_path, write_result  # noqa: E402
-from heat_kernel_weights import weight_stats  # noqa: E402
+from common import repository_path, result_file, script_command, write_result  # noqa: E402
 
-from torchrl_cdc.analysis import rollout_run  # noqa: E402
-from torchrl_cdc.keys import AGENTS  # noqa: E402
+from torchrl_cdc.analysis import connectivity_statistics, rollout_run  # noqa: E402
+from torchrl_cdc.training.cli import positive_int, run_directory  # noqa: E402
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", type=Path)
-    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("run_dir", type=run_directory, metavar="RUN_DIR")
+    parser.add_argument("--episodes", type=positive_int, default=50)
     parser.add_argument("--name", default=None, help="output name (default: the run's folder)")
-    args = parser.parse_args()
+    parser.add_argument(
+        "--out",
+        type=result_file,
+        default=None,
+        help="where to write the JSON (default: connectivity_NAME.json in the results folder)",
+    )
+    args = parser.parse_args(argv)
+    try:
+        out = args.out or result_file(f"connectivity_{args.name or args.run_dir.name}.json")
+    except argparse.ArgumentTypeError as error:
+        parser.error(f"--name: {error}")
     try:
         rollout, loaded = rollout_run(args.run_dir, episodes=args.episodes)
+        stats = connectivity_statistics(rollout)
     except (ValueError, FileNotFoundError) as error:
         parser.error(f"{args.run_dir}: {error}")
-    strength = rollout.rollout.get(AGENTS.connectivity).double()
-    heat = rollout.heat_kernel.double()
-    n = strength.shape[-1]
-    strength, heat = strength.reshape(-1, n, n), heat.reshape(-1, n, n)
-    off = ~torch.eye(n, dtype=torch.bool)
-    s_off = strength[:, off]
-    stats = {
-        "steps": strength.shape[0],
-        "strength_mean": float(s_off.mean()),
-        "strength_std": float(s_off.std()),
-        "strength_below_0.01": float((s_off < 0.01).double().mean()),
-        "strength_above_0.99": float((s_off > 0.99).double().mean()),
-        **weight_stats(strength, heat),
-    }
-    name = args.name or args.run_dir.name
     path = write_result(
-        f"connectivity_{name}.json",
+        out.resolve(),
         {
+            "command": script_command("connectivity_stats.py", argv),
             "run": repository_path(args.run_dir),
             "checkpoint_frames": loaded.checkpoint_frames,
             "episodes": args.episodes,
@@ -62,6 +57,7 @@ def main() -> None:
     for key, value in stats.items():
         print(f"{key:>32}: {value:.4g}")
     print(f"wrote {path}")
+    return stats
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import write_result  # noqa: E402
 
-from torchrl_cdc.analysis.proximity import correlation  # noqa: E402
+from torchrl_cdc.analysis.connectivity import weight_statistics  # noqa: E402
 from torchrl_cdc.modules import default_times, stable_heat_kernel  # noqa: E402
 from torchrl_cdc.training.cli import positive_int  # noqa: E402
 
@@ -38,23 +38,6 @@ def random_strengths(n_agents: int, graphs: int, scale: float, seed: int) -> tor
     strength = torch.sigmoid(torch.triu(logits, 1))
     strength = torch.triu(strength, 1)
     return strength + strength.transpose(-1, -2)
-
-
-def weight_stats(strength: torch.Tensor, heat: torch.Tensor) -> dict[str, float]:
-    n = strength.shape[-1]
-    off = ~torch.eye(n, dtype=torch.bool)
-    h_off = heat[:, off].reshape(heat.shape[0], -1)
-    s_off = strength[:, off].reshape(strength.shape[0], -1)
-    diagonal = heat.diagonal(dim1=-2, dim2=-1)
-    return {
-        "self_weight_mean": float(diagonal.mean()),
-        "self_weight_std": float(diagonal.std()),
-        "off_diagonal_mean": float(h_off.mean()),
-        "off_diagonal_std_within_graph": float(h_off.std(-1).mean()),
-        "off_diagonal_max": float(h_off.max()),
-        "corr_H_with_S": float(correlation(h_off, s_off).mean()),
-        "weight_on_others": float((h_off.sum(-1) / heat.sum((-1, -2))).mean()),
-    }
 
 
 def main() -> None:
@@ -75,7 +58,7 @@ def main() -> None:
             for delta in args.deltas:
                 heat = stable_heat_kernel(strength, default_times(step=step), delta=delta)
                 row = {"n_agents": n_agents, "time_step": step, "delta": delta}
-                row.update(weight_stats(strength, heat))
+                row.update(weight_statistics(strength, heat))
                 rows.append(row)
                 print(
                     f"N={n_agents:>2} step={step:<5} delta={delta:<5} "

@@ -711,3 +711,55 @@ def test_weights_by_distance_script_tables_a_shipped_policy(tmp_path):
     page = out.with_suffix(".md").read_text()
     assert "| `formation_N4` | 4 | formation |" in page
     assert " ".join(f"{share:.3f}" for share in row["share_by_rank"]) in page
+
+
+def test_weight_statistics_on_hand_made_weights():
+    from torchrl_cdc.analysis.connectivity import weight_statistics
+
+    strength = torch.tensor([[[0.0, 1.0, 0.0], [1.0, 0.0, 0.5], [0.0, 0.5, 0.0]]])
+    heat = torch.eye(3).unsqueeze(0) * 0.5 + strength * 0.2  # H_uv = 0.2 S_uv off the diagonal
+    stats = weight_statistics(strength, heat)
+    assert stats["self_weight_mean"] == pytest.approx(0.5)
+    assert stats["off_diagonal_max"] == pytest.approx(0.2)
+    assert stats["corr_H_with_S"] == pytest.approx(1.0)
+    off_total = 0.2 * strength.sum()
+    assert stats["weight_on_others"] == pytest.approx(float(off_total / (off_total + 1.5)))
+
+
+def test_connectivity_statistics_count_only_the_steps_before_each_end():
+    from torchrl_cdc.analysis.connectivity import connectivity_statistics
+
+    rollout = _ranked_rollout()
+    stats = connectivity_statistics(rollout)
+    assert stats["steps"] == 3
+    # Off the diagonal, the three counted steps share s_uv 0.45, 0.15, 0.45 per agent pair
+    # (the step past the second episode's end, with 0.9 and 0.1, would change every number).
+    assert stats["strength_mean"] == pytest.approx((0.45 * 4 + 0.15 * 2) / 6)
+    assert stats["strength_below_0.01"] == 0 and stats["strength_above_0.99"] == 0
+    assert stats["self_weight_mean"] == pytest.approx(0.3)
+    assert stats["off_diagonal_max"] == pytest.approx(0.45)
+    assert stats["corr_H_with_S"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="without the communication graph"):
+        connectivity_statistics(dataclasses.replace(rollout, heat_kernel=None))
+
+
+def test_connectivity_script_writes_the_statistics_of_a_shipped_policy(tmp_path, capsys):
+    from torchrl_cdc.analysis.connectivity import connectivity_statistics
+    from torchrl_cdc.analysis.rollout import rollout_run
+
+    run = ROOT / "torchrl_cdc/pretrained/formation_N4"
+    script = load_script("benchmarks/connectivity_stats.py")
+    out = tmp_path / "connectivity.json"
+    stats = script.main([str(run), "--episodes", "2", "--out", str(out)])
+    rollout, _ = rollout_run(run, episodes=2)
+    assert stats == pytest.approx(connectivity_statistics(rollout))
+    written = json.loads(out.read_text())
+    assert written["command"] == (
+        f"python benchmarks/connectivity_stats.py torchrl_cdc/pretrained/formation_N4 "
+        f"--episodes 2 --out {out}"
+    )
+    assert written["run"] == "torchrl_cdc/pretrained/formation_N4"
+    assert written["stats"] == pytest.approx(stats) and stats["steps"] == 100
+    with pytest.raises(SystemExit):
+        script.main([str(tmp_path), "--out", str(out)])
+    assert "config.json" in capsys.readouterr().err

@@ -13,6 +13,7 @@ Built on the training layer (it loads run directories), so it sits beside
 * :mod:`.message_probe`: whether a Line agent's message tells it where its target is.
 * :mod:`.collisions`: when in the episode a Navigation team collides.
 * :mod:`.proximity`: whether the message weights favour near agents.
+* :mod:`.connectivity`: how saturated the edge strengths are and how the weights follow them.
 """
 
 from torchrl_cdc.analysis.centrality import (
@@ -23,6 +24,7 @@ from torchrl_cdc.analysis.centrality import (
 )
 from torchrl_cdc.analysis.collisions import collision_timing
 from torchrl_cdc.analysis.communication import analyse_communication
+from torchrl_cdc.analysis.connectivity import connectivity_statistics, weight_statistics
 from torchrl_cdc.analysis.message_probe import message_probe
 from torchrl_cdc.analysis.proximity import weight_by_distance
 from torchrl_cdc.analysis.rest import rest_probe
@@ -43,6 +45,7 @@ __all__ = [
     "analyse_communication",
     "capture_message_weights",
     "collision_timing",
+    "connectivity_statistics",
     "degree_centrality",
     "degree_statistics",
     "degree_table_markdown",
@@ -57,4 +60,5 @@ __all__ = [
     "team_size_transfer",
     "transfer_table_markdown",
     "weight_by_distance",
+    "weight_statistics",
 ]
