@@ -13,7 +13,16 @@ from scripts import load_script
 from test_analysis import TINY
 
 from torchrl_cdc.analysis import rollout_run
-from torchrl_cdc.analysis.message_probe import PROBES, fit_probe, message_probe, probe_data
+from torchrl_cdc.analysis.message_probe import (
+    CAPACITY_MODELS,
+    PROBES,
+    RankNetwork,
+    fit_probe,
+    message_probe,
+    probe_data,
+    rank_capacity,
+    slot_scores,
+)
 from torchrl_cdc.envs import make_env, scenario_of
 from torchrl_cdc.envs.line import line_targets
 from torchrl_cdc.keys import AGENTS
@@ -154,3 +163,57 @@ def test_a_checkpoint_pattern_gives_a_row_per_kept_policy(line_run, tmp_path, ca
     with pytest.raises(SystemExit):
         script.main([str(line_run), "--checkpoint", "nothing_*.pt", "--out", str(out)])
     assert "no checkpoint matches 'nothing_*.pt'" in capsys.readouterr().err
+
+
+def test_slot_scores_count_slots_agents_and_whole_steps():
+    rank = torch.tensor([[0.0, 1 / 3, 2 / 3, 1.0], [0.0, 1 / 3, 2 / 3, 1.0]])
+    # Step 0: every agent within half a slot of its own; step 1: the last two swapped.
+    predicted = torch.tensor([[0.1, 0.3, 0.7, 0.9], [0.0, 1 / 3, 1.0, 2 / 3]])
+    scores = slot_scores(predicted, rank)
+    step_errors = [0.1 + 1 / 30 + 1 / 30 + 0.1, 2 / 3]  # over the agents, in ranks (0 to 1)
+    assert scores["slot_error"] == pytest.approx(3 * sum(step_errors) / 8)
+    assert scores["right_slot"] == pytest.approx(6 / 8)
+    assert scores["all_right"] == pytest.approx(1 / 2)
+
+
+def test_rank_networks_read_the_team_as_a_set_and_only_directed_messages_tell_a_pair_apart():
+    torch.manual_seed(0)
+    team = torch.randn(2, 5, 3)
+    order = torch.tensor([3, 0, 4, 1, 2])
+    for messages in (None, "symmetric", "directed"):
+        network = RankNetwork(3, messages)
+        with torch.no_grad():
+            # Permuting the agents permutes their ranks: no agent has a fixed place.
+            torch.testing.assert_close(network(team[:, order]), network(team)[:, order])
+            moved = team.clone()
+            moved[:, 1:] += 1.0
+            changed = network(moved)[:, 0] != network(team)[:, 0]
+        assert bool(changed.all()) == (messages is not None)  # own view: only o_0 counts
+        if messages is not None:
+            pair = network.graph(team)[0]
+            same = torch.allclose(pair[:, 0, 1], pair[:, 1, 0])
+            assert same == (messages == "symmetric")
+
+
+def test_rank_capacity_scores_each_network_on_held_out_episodes(line_run):
+    rollout, _ = rollout_run(line_run, episodes=3, graph=False, messages=True)
+    result = rank_capacity(rollout, steps=3, held_out=1, batch_size=8)
+    assert list(result) == list(CAPACITY_MODELS)
+    for scores in result.values():
+        assert 0 <= scores["right_slot"] <= 1 and 0 <= scores["all_right"] <= 1
+        assert scores["slot_error"] > 0 and scores["train_loss"] > 0
+    with pytest.raises(ValueError, match="3 held-out episodes leave none of 3"):
+        rank_capacity(rollout, held_out=3)
+    with pytest.raises(ValueError, match="not 'formation'"):
+        rank_capacity(dataclasses.replace(rollout, scenario="formation"), steps=1, held_out=1)
+
+
+def test_rank_capacity_script(line_run, tmp_path, monkeypatch):
+    script = load_script("benchmarks/rank_capacity.py")
+    monkeypatch.setattr(script, "STEPS", 2)
+    monkeypatch.setattr(script, "HELD_OUT", 1)
+    out = tmp_path / "capacity.json"
+    (row,) = script.main([str(line_run), "--episodes", "3", "--out", str(out)])
+    assert row["run"] == "line" and row["steps"] == 2 and set(CAPACITY_MODELS) <= set(row)
+    page = out.with_suffix(".md").read_text()
+    assert "| `line` | 4 |" in page and "| directed |" in page

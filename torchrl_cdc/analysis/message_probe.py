@@ -17,6 +17,13 @@ matched target from:
 beyond the agent's own view; ``with_rank`` shows how much the spacing would need. Each probe is
 scored on episodes it never saw: the episodes are split into folds, each held out once, so
 every episode is predicted by a probe fitted on the others; the gain's spread is over folds.
+
+:func:`rank_capacity` asks whether messages of Eq. 1's shape *could* carry the rank: a fresh
+``phi_c`` (:class:`~torchrl_cdc.modules.PairwiseGraph`), the mean of ``c_uv`` over ``v`` and a
+head are trained on the rank itself (supervised, on the rollouts' observations), with
+symmetric messages ``c_uv = c_vu`` as in the paper or directed ones. A symmetric message is the
+same number for both agents of a pair, so it cannot say which of the two is ahead; counting the
+agents behind one has to be decoded from sums over the others' positions instead.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from torchrl_cdc.envs.base import check_positive_int
 from torchrl_cdc.envs.formation import SUCCESS_DISTANCE, assignment_outcome
 from torchrl_cdc.envs.line import line_targets
 from torchrl_cdc.keys import AGENTS
+from torchrl_cdc.modules import PairwiseGraph
 
 PROBE_HIDDEN = 128
 # Line's observation is [vel, pos, L0 - pos, L1 - pos]: the probes' own view drops vel.
@@ -160,4 +168,89 @@ def message_probe(
         )
         result[f"gain_message{suffix}"] = float(gains.mean())
         result[f"gain_message{suffix}_std"] = float(gains.std(correction=0))
+    return result
+
+
+CAPACITY_MODELS = ("own_view", "symmetric", "directed")
+
+
+class RankNetwork(nn.Module):
+    """An agent's rank along the segment (..., N) from the team's observations (..., N, obs):
+    ``phi_c`` of CDC's default shape, the uniform mean of ``c_uv`` over ``v``, and an MLP head
+    (``messages=None``: the head on the agent's own observation alone)."""
+
+    def __init__(self, observation_dim: int, messages: str | None) -> None:
+        super().__init__()
+        self.graph = (
+            None
+            if messages is None
+            else PairwiseGraph(observation_dim, directed=messages == "directed")
+        )
+        width = observation_dim if self.graph is None else self.graph.message_dim
+        self.head = nn.Sequential(
+            nn.Linear(width, PROBE_HIDDEN),
+            nn.ReLU(),
+            nn.Linear(PROBE_HIDDEN, PROBE_HIDDEN),
+            nn.ReLU(),
+            nn.Linear(PROBE_HIDDEN, 1),
+        )
+
+    def forward(self, observation: Tensor) -> Tensor:
+        features = observation if self.graph is None else self.graph(observation)[0].mean(-2)
+        return self.head(features).squeeze(-1)
+
+
+def slot_scores(predicted: Tensor, rank: Tensor) -> dict[str, float]:
+    """Of ranks predicted for (..., N) agents against the true ``rank`` (0 to 1): the mean
+    error in slots, the share of agents whose nearest slot is theirs, and the share of steps
+    where every agent's is."""
+    slots = rank.shape[-1] - 1
+    right = (predicted * slots).round() == (rank * slots).round()
+    return {
+        "slot_error": float(((predicted - rank).abs() * slots).mean()),
+        "right_slot": float(right.double().mean()),
+        "all_right": float(right.all(-1).double().mean()),
+    }
+
+
+def rank_capacity(
+    rollout: CommunicationRollout,
+    *,
+    steps: int = 10_000,
+    held_out: int = 10,
+    seed: int = 0,
+    batch_size: int = 256,
+) -> dict[str, dict[str, float]]:
+    """Train a :class:`RankNetwork` of each of :data:`CAPACITY_MODELS` on every step of the
+    rollout's episodes but the last ``held_out`` (Adam, ``steps`` batches of ``batch_size``
+    steps, the squared error of the rank) and score it on those with :func:`slot_scores`
+    (``train_loss``: the last batch's). Observations are standardised on the training steps."""
+    check_positive_int("steps", steps)
+    check_positive_int("held_out", held_out)
+    if held_out >= rollout.n_episodes:
+        raise ValueError(f"{held_out} held-out episodes leave none of {rollout.n_episodes}")
+    data = probe_data(rollout)
+    observation = rollout.rollout[AGENTS.observation].float()  # (E, T, N, obs)
+    n_agents, observation_dim = observation.shape[-2:]
+    rank = data["rank"].reshape(observation.shape[:-1])
+    train = rollout.n_episodes - held_out
+    train_x = observation[:train].reshape(-1, n_agents, observation_dim)
+    test_x = observation[train:].reshape(-1, n_agents, observation_dim)
+    train_y, test_y = rank[:train].reshape(-1, n_agents), rank[train:].reshape(-1, n_agents)
+    mean, std = train_x.mean((0, 1)), train_x.std((0, 1)).clamp_min(1e-6)
+    train_x, test_x = (train_x - mean) / std, (test_x - mean) / std
+    result = {}
+    for name in CAPACITY_MODELS:
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            network = RankNetwork(observation_dim, None if name == "own_view" else name)
+            optimiser = torch.optim.Adam(network.parameters(), lr=1e-3)
+            for _ in range(steps):
+                rows = torch.randint(len(train_x), (batch_size,))
+                loss = (network(train_x[rows]) - train_y[rows]).pow(2).mean()
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+        with torch.no_grad():
+            result[name] = {**slot_scores(network(test_x), test_y), "train_loss": float(loss)}
     return result
