@@ -80,6 +80,17 @@ def probe_data(rollout: CommunicationRollout) -> dict[str, Tensor]:
     }
 
 
+def probe_network(inputs: int, outputs: int) -> nn.Sequential:
+    """The probes' MLP: two hidden layers of :data:`PROBE_HIDDEN` with ReLU."""
+    return nn.Sequential(
+        nn.Linear(inputs, PROBE_HIDDEN),
+        nn.ReLU(),
+        nn.Linear(PROBE_HIDDEN, PROBE_HIDDEN),
+        nn.ReLU(),
+        nn.Linear(PROBE_HIDDEN, outputs),
+    )
+
+
 def fit_probe(
     train_inputs: Tensor,
     train_targets: Tensor,
@@ -94,13 +105,7 @@ def fit_probe(
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         mean, std = train_inputs.mean(0), train_inputs.std(0).clamp_min(1e-6)
-        probe = nn.Sequential(
-            nn.Linear(train_inputs.shape[-1], PROBE_HIDDEN),
-            nn.ReLU(),
-            nn.Linear(PROBE_HIDDEN, PROBE_HIDDEN),
-            nn.ReLU(),
-            nn.Linear(PROBE_HIDDEN, train_targets.shape[-1]),
-        )
+        probe = probe_network(train_inputs.shape[-1], train_targets.shape[-1])
         optimiser = torch.optim.Adam(probe.parameters(), lr=1e-3)
         scaled = (train_inputs - mean) / std
         for _ in range(steps):
@@ -187,13 +192,7 @@ class RankNetwork(nn.Module):
             else PairwiseGraph(observation_dim, directed=messages == "directed")
         )
         width = observation_dim if self.graph is None else self.graph.message_dim
-        self.head = nn.Sequential(
-            nn.Linear(width, PROBE_HIDDEN),
-            nn.ReLU(),
-            nn.Linear(PROBE_HIDDEN, PROBE_HIDDEN),
-            nn.ReLU(),
-            nn.Linear(PROBE_HIDDEN, 1),
-        )
+        self.head = probe_network(width, 1)
 
     def forward(self, observation: Tensor) -> Tensor:
         features = observation if self.graph is None else self.graph(observation)[0].mean(-2)
