@@ -45,27 +45,36 @@ OWN_VIEW = slice(2, 8)
 PROBES = ("position", "message", "with_message", "with_rank")
 
 
+def line_rank(rollout: CommunicationRollout) -> Tensor:
+    """(E, T, N): each agent's rank along the segment at every step, 0 nearest ``L0`` and 1
+    nearest ``L1``, where the step's observation was taken (Line runs whose episodes all run
+    to the end)."""
+    if rollout.scenario != "line":
+        raise ValueError(f"the message probe covers line runs, not {rollout.scenario!r}")
+    steps = rollout.rollout.shape[1]
+    if not bool((rollout.lengths == steps).all()):
+        raise ValueError(f"the probe needs episodes of all {steps} steps (none ending early)")
+    positions = rollout.positions[:, :steps]
+    start, end = rollout.landmarks[:, :steps, 0], rollout.landmarks[:, :steps, 1]
+    along = ((positions - start.unsqueeze(2)) * (end - start).unsqueeze(2)).sum(-1)
+    return along.argsort(-1).argsort(-1).float() / max(rollout.n_agents - 1, 1)
+
+
 def probe_data(rollout: CommunicationRollout) -> dict[str, Tensor]:
     """Per agent and step (rows ``E * T * N``): the agent's own view (position and landmark
     offsets), ``m_u``, its rank along the segment (0 nearest ``L0``, 1 nearest ``L1``), the
     displacement to its matched target, the episode each row comes from and whether it is one
     of the episode's last steps (``late``, where the shortfall is measured)."""
-    if rollout.scenario != "line":
-        raise ValueError(f"the message probe covers line runs, not {rollout.scenario!r}")
     if AGENTS.message not in rollout.rollout.keys(True):
         raise ValueError("the rollout was recorded without the messages (messages=True)")
-    steps = rollout.rollout.shape[1]
-    if not bool((rollout.lengths == steps).all()):
-        raise ValueError(f"the probe needs episodes of all {steps} steps (none ending early)")
-    episodes, n_agents = rollout.n_episodes, rollout.n_agents
+    rank = line_rank(rollout)
+    episodes, steps, n_agents = rank.shape
     positions = rollout.positions[:, :steps]  # where each step's observation was taken
     start, end = rollout.landmarks[:, :steps, 0], rollout.landmarks[:, :steps, 1]
     targets = line_targets(start, end - start, n_agents).reshape(-1, n_agents, 2)
     flat_positions = positions.reshape(-1, n_agents, 2)
     assignment = assignment_outcome(flat_positions, targets)["assignment"]
     matched = targets.gather(1, assignment.unsqueeze(-1).expand(-1, -1, 2))
-    along = ((positions - start.unsqueeze(2)) * (end - start).unsqueeze(2)).sum(-1)
-    rank = along.argsort(-1).argsort(-1).float() / max(n_agents - 1, 1)
     observation = rollout.rollout[AGENTS.observation]
     message = rollout.rollout[AGENTS.message]
     episode = torch.arange(episodes).view(-1, 1, 1).expand(episodes, steps, n_agents)
@@ -228,10 +237,9 @@ def rank_capacity(
     check_positive_int("held_out", held_out)
     if held_out >= rollout.n_episodes:
         raise ValueError(f"{held_out} held-out episodes leave none of {rollout.n_episodes}")
-    data = probe_data(rollout)
+    rank = line_rank(rollout)
     observation = rollout.rollout[AGENTS.observation].float()  # (E, T, N, obs)
     n_agents, observation_dim = observation.shape[-2:]
-    rank = data["rank"].reshape(observation.shape[:-1])
     train = rollout.n_episodes - held_out
     train_x = observation[:train].reshape(-1, n_agents, observation_dim)
     test_x = observation[train:].reshape(-1, n_agents, observation_dim)
