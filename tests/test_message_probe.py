@@ -176,23 +176,32 @@ def test_slot_scores_count_slots_agents_and_whole_steps():
     assert scores["all_right"] == pytest.approx(1 / 2)
 
 
-def test_rank_networks_read_the_team_as_a_set_and_only_directed_messages_tell_a_pair_apart():
+@pytest.mark.parametrize("name", list(CAPACITY_MODELS))
+def test_rank_networks_read_the_team_as_a_set_and_only_directed_messages_tell_a_pair_apart(name):
+    messages, sees_observation = CAPACITY_MODELS[name]
     torch.manual_seed(0)
     team = torch.randn(2, 5, 3)
     order = torch.tensor([3, 0, 4, 1, 2])
-    for messages in (None, "symmetric", "directed"):
-        network = RankNetwork(3, messages)
-        with torch.no_grad():
-            # Permuting the agents permutes their ranks: no agent has a fixed place.
-            torch.testing.assert_close(network(team[:, order]), network(team)[:, order])
-            moved = team.clone()
-            moved[:, 1:] += 1.0
-            changed = network(moved)[:, 0] != network(team)[:, 0]
-        assert bool(changed.all()) == (messages is not None)  # own view: only o_0 counts
-        if messages is not None:
-            pair = network.graph(team)[0]
-            same = torch.allclose(pair[:, 0, 1], pair[:, 1, 0])
-            assert same == (messages == "symmetric")
+    network = RankNetwork(3, messages, sees_observation)
+    with torch.no_grad():
+        # Permuting the agents permutes their ranks: no agent has a fixed place.
+        torch.testing.assert_close(network(team[:, order]), network(team)[:, order])
+        moved = team.clone()
+        moved[:, 1:] += 1.0
+        changed = network(moved)[:, 0] != network(team)[:, 0]
+    assert bool(changed.all()) == (messages is not None)  # own view: only o_0 counts
+    # The head reads the message, and the own observation beside it where the name says so.
+    message_width = 0 if messages is None else network.graph.message_dim
+    assert network.head[0].in_features == message_width + (3 if sees_observation else 0)
+    if messages is not None:
+        pair = network.graph(team)[0]
+        same = torch.allclose(pair[:, 0, 1], pair[:, 1, 0])
+        assert same == (messages == "symmetric")
+
+
+def test_rank_network_rejects_an_unknown_message_shape():
+    with pytest.raises(ValueError, match="messages must be None, 'symmetric' or 'directed'"):
+        RankNetwork(3, "undirected")
 
 
 def test_rank_capacity_scores_each_network_on_held_out_episodes(line_run):
@@ -216,4 +225,4 @@ def test_rank_capacity_script(line_run, tmp_path, monkeypatch):
     (row,) = script.main([str(line_run), "--episodes", "3", "--out", str(out)])
     assert row["run"] == "line" and row["steps"] == 2 and set(CAPACITY_MODELS) <= set(row)
     page = out.with_suffix(".md").read_text()
-    assert "| `line` | 4 |" in page and "| directed |" in page
+    assert "| `line` | 4 |" in page and "| directed |" in page and "| directed_own_view |" in page

@@ -21,7 +21,8 @@ every episode is predicted by a probe fitted on the others; the gain's spread is
 :func:`rank_capacity` asks whether messages of Eq. 1's shape *could* carry the rank: a fresh
 ``phi_c`` (:class:`~torchrl_cdc.modules.PairwiseGraph`), the mean of ``c_uv`` over ``v`` and a
 head are trained on the rank itself (supervised, on the rollouts' observations), with
-symmetric messages ``c_uv = c_vu`` as in the paper or directed ones. A symmetric message is the
+symmetric messages ``c_uv = c_vu`` as in the paper or directed ones, the head reading the mean
+alone (Eq. 7) or beside the agent's own observation. A symmetric message is the
 same number for both agents of a pair, so it cannot say which of the two is ahead; counting the
 agents behind one has to be decoded from sums over the others' positions instead.
 """
@@ -185,27 +186,45 @@ def message_probe(
     return result
 
 
-CAPACITY_MODELS = ("own_view", "symmetric", "directed")
+# name -> (messages, whether the head also reads the agent's own observation): the policy
+# shapes of train_cdc.py's defaults, --policy-sees-observation, --directed-messages and both.
+CAPACITY_MODELS: dict[str, tuple[str | None, bool]] = {
+    "own_view": (None, True),
+    "symmetric": ("symmetric", False),
+    "symmetric_own_view": ("symmetric", True),
+    "directed": ("directed", False),
+    "directed_own_view": ("directed", True),
+}
 
 
 class RankNetwork(nn.Module):
     """An agent's rank along the segment (..., N) from the team's observations (..., N, obs):
     ``phi_c`` of CDC's default shape, the uniform mean of ``c_uv`` over ``v``, and an MLP head
-    (``messages=None``: the head on the agent's own observation alone)."""
+    on it and, with ``sees_observation``, the agent's own observation (``messages=None``: the
+    head on the agent's own observation alone)."""
 
-    def __init__(self, observation_dim: int, messages: str | None) -> None:
+    def __init__(
+        self, observation_dim: int, messages: str | None, sees_observation: bool = False
+    ) -> None:
         super().__init__()
+        if messages not in (None, "symmetric", "directed"):
+            raise ValueError(f"messages must be None, 'symmetric' or 'directed', got {messages!r}")
         self.graph = (
             None
             if messages is None
             else PairwiseGraph(observation_dim, directed=messages == "directed")
         )
-        width = observation_dim if self.graph is None else self.graph.message_dim
+        self.sees_observation = sees_observation or self.graph is None
+        width = (0 if self.graph is None else self.graph.message_dim) + (
+            observation_dim if self.sees_observation else 0
+        )
         self.head = probe_network(width, 1)
 
     def forward(self, observation: Tensor) -> Tensor:
-        features = observation if self.graph is None else self.graph(observation)[0].mean(-2)
-        return self.head(features).squeeze(-1)
+        features = [] if self.graph is None else [self.graph(observation)[0].mean(-2)]
+        if self.sees_observation:
+            features.append(observation)
+        return self.head(torch.cat(features, -1)).squeeze(-1)
 
 
 def slot_scores(predicted: Tensor, rank: Tensor) -> dict[str, float]:
@@ -250,7 +269,7 @@ def rank_capacity(
     for name in CAPACITY_MODELS:
         with torch.random.fork_rng():
             torch.manual_seed(seed)
-            network = RankNetwork(observation_dim, None if name == "own_view" else name)
+            network = RankNetwork(observation_dim, *CAPACITY_MODELS[name])
             optimiser = torch.optim.Adam(network.parameters(), lr=1e-3)
             for _ in range(steps):
                 rows = torch.randint(len(train_x), (batch_size,))
