@@ -161,6 +161,11 @@ HEAT_KERNEL_RIVALS = {
 OTHER_SCHEDULES = ("cdc-paper-schedule", "cdc-2-updates-per-100-frames")
 # Issue 21: with 10 agents a global average can no longer see everyone usefully.
 SCALABLE_RIVALS = {("formation", 10): ("cdc-mean", "cdc-softmax")}
+# Issue 21's grid: every scalable size with CDC and the baselines, and the rivals above.
+SCALABLE_GRID = {
+    (task, n_agents): ("cdc", *BASELINES, *SCALABLE_RIVALS.get((task, n_agents), ()))
+    for task, n_agents in (("navigation", 10), ("formation", 10), ("line", 10), ("pack", 8))
+}
 
 
 def runs_of(runs: dict, task: str, n_agents: int, variant: str) -> list[dict]:
@@ -254,12 +259,32 @@ def rival_lines(
     return lines
 
 
+def grid_lines(runs: dict) -> list[str]:
+    """Whether issue 21's grid is complete: the cells short of their seeds, and the runs
+    trained from a checkout whose code differed from its commit."""
+    missing, uncommitted = [], []
+    for (task, n_agents), variants in SCALABLE_GRID.items():
+        for variant in variants:
+            cell = runs_of(runs, task, n_agents, variant)
+            if len(cell) < PROTOCOL_SEEDS:
+                missing.append(f"{variant} at {task} N = {n_agents} ({len(cell)} of {PROTOCOL_SEEDS})")
+            uncommitted += [run["run"] for run in cell if run["code_version"].get("dirty")]
+    cells = sum(map(len, SCALABLE_GRID.values()))
+    return [
+        f"- The grid ({cells} cells, {PROTOCOL_SEEDS} seeds each): "
+        + (f"short of seeds: {'; '.join(missing)}." if missing else "complete.")
+        + " Runs from a checkout with uncommitted code changes: "
+        + (f"{', '.join(uncommitted)}." if uncommitted else "none.")
+    ]
+
+
 def scalable_lines(records: list[dict]) -> list[str]:
     """Issue 21's heat-kernel target at the scalable sizes (success and baselines: below)."""
     runs = protocol_runs(records)
     lines = [
         "## Scalable-size targets (the paper's budgets: 1.5M frames, Navigation 750k; 3 seeds)",
         "",
+        *grid_lines(runs),
     ]
     for (task, n_agents), rivals in SCALABLE_RIVALS.items():
         cdc = runs_of(runs, task, n_agents, "cdc")

@@ -326,6 +326,38 @@ def test_the_paper_line_pools_our_episodes_like_the_paper(tmp_path):
     assert "maddpg (– episodes) reward –, time –, success –." in paper
 
 
+def test_the_scalable_grid_names_its_missing_cells_and_runs_from_uncommitted_code(tmp_path):
+    def cell(task: str, n_agents: int, variant: str, seed: int, dirty: bool = False) -> dict:
+        run = record(variant, seed, 0.5, frames=750_000 if task == "navigation" else 1_500_000)
+        return {
+            **run,
+            "run": f"{variant}_{task}_N{n_agents}_s{seed}",
+            "scenario": task,
+            "n_agents": n_agents,
+            "code_version": {"commit": "0123456789abcdef", "dirty": dirty},
+            "metrics": {**run["metrics"], "targets_caught": {"mean": 1.0}},
+        }
+
+    report = load_report(tmp_path)
+    records = [
+        cell(task, n_agents, variant, seed)
+        for (task, n_agents), variants in report.SCALABLE_GRID.items()
+        for variant in variants
+        for seed in range(3)
+    ]
+    assert len(report.SCALABLE_GRID) == 4 and "cdc-softmax" in report.SCALABLE_GRID["formation", 10]
+    (grid,) = [line for line in write_records(tmp_path, records) if line.startswith("- The grid")]
+    assert grid == (
+        "- The grid (14 cells, 3 seeds each): complete. "
+        "Runs from a checkout with uncommitted code changes: none."
+    )
+    short = [r for r in records if r["run"] != "cdc-softmax_formation_N10_s2"]
+    short[0] = {**short[0], "code_version": {"commit": "0123456789abcdef", "dirty": True}}
+    (grid,) = [line for line in write_records(tmp_path, short) if line.startswith("- The grid")]
+    assert "short of seeds: cdc-softmax at formation N = 10 (2 of 3)." in grid
+    assert grid.endswith(f"uncommitted code changes: {short[0]['run']}.")
+
+
 def test_the_committed_results_page_fits_200_lines():
     page = ROOT / "benchmarks" / "results" / "README.md"
     assert len(page.read_text().splitlines()) <= 200
