@@ -267,7 +267,8 @@ def grid_lines(runs: dict) -> list[str]:
         for variant in variants:
             cell = runs_of(runs, task, n_agents, variant)
             if len(cell) < PROTOCOL_SEEDS:
-                missing.append(f"{variant} at {task} N = {n_agents} ({len(cell)} of {PROTOCOL_SEEDS})")
+                seeds = f"{len(cell)} of {PROTOCOL_SEEDS}"
+                missing.append(f"{variant} at {task} N = {n_agents} ({seeds})")
             uncommitted += [run["run"] for run in cell if run["code_version"].get("dirty")]
     cells = sum(map(len, SCALABLE_GRID.values()))
     return [
